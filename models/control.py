@@ -1,0 +1,118 @@
+"""Mixed control: the unknown velocity-gradient components of an element test.
+
+The controlled stresses follow their program when (DESIGN.md section 2)
+
+    d/dt sigma^s_i(u, rho) = d/dt target_i + (target_i - sigma^s_i)/t_c,
+
+for each unknown direction `i`, with `sigma^s` the rate-free stress of n12 and `t_c` the
+drift-correction time. The Jacobian of `sigma^s` with respect to `(u, rho)` (the AD
+stiffness) is formed once per call; the condition is then cheap to evaluate for any `v`.
+With `T_g` a state variable, `d_t u` and `d_t rho` are affine in `v`, so one Newton step
+is exact. With the stationary `T_g(v)` of n9 the condition is nonlinear (homogeneous of
+degree one in `v`): Newton from the elastic solution (`T_g = 0`). The iterations run
+without gradient; one last step carries it, which gives the implicit-function derivative
+at convergence.
+
+Known directions enter as rows `v_i - v_prescribed_i = 0`, so one 2x2 solve covers every
+control (strain, stress, mixed). `P_T` enters through its density dependence; its
+`T_g`-dependence is left to the drift term (it is `~ T_g^2`, negligible when quasi-static).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+from jax.typing import ArrayLike
+
+from . import energy, rates, transport
+from .params import Params
+from .scenes import Scene, expand, reduce
+from .variants import get_variant
+
+
+def elastic_stress_part(u: Array, rho: ArrayLike, p: Params, terms) -> Array:
+    """`(1-alpha) pi_ij` plus the variant's stress: the part of n12 carried by `u`."""
+    pi = energy.elastic_stress(u, rho, p, terms.cap)
+    return (1.0 - p.alpha) * pi + get_variant(terms.model).stress(u, pi, p)
+
+
+def solve2(J: Array, r: Array) -> Array:
+    """`J^{-1} r` for a 2x2 system by Cramer's rule (a LAPACK call costs more than the solve)."""
+    det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+    return jnp.stack([J[1, 1] * r[0] - J[0, 1] * r[1], J[0, 0] * r[1] - J[1, 0] * r[0]]) / det
+
+
+def _value_and_jacobian(f, x: Array) -> tuple[Array, Array]:
+    """`f(x)` and its Jacobian from two forward passes (`x` has two components)."""
+    r, jvp_fn = jax.linearize(f, x)
+    J = jax.vmap(jvp_fn, out_axes=1)(jnp.eye(2, dtype=x.dtype))
+    return r, J
+
+
+def granular_temperature(v: Array, T_g_state: ArrayLike | None, p: Params) -> Array:
+    """`T_g` for the rates `v`: the state's value, or n9's stationary value if not carried."""
+    return transport.Tg_stationary(v, p) if T_g_state is None else jnp.asarray(T_g_state)
+
+
+def solve_velocity(
+    t: ArrayLike,
+    u: Array,
+    rho: ArrayLike,
+    T_g_state: ArrayLike | None,
+    p: Params,
+    scene: Scene,
+    newton_iters: int = 4,
+    guess: Array | None = None,
+) -> tuple[Array, Array, Array]:
+    """The velocity gradient `(v_r, v_a)` that satisfies the scene's control.
+
+    `guess` (e.g. the previous step's solution) replaces the elastic starting point; a
+    warm start then takes half of `newton_iters` (at least 2).
+    Returns `(v2, T_g, step)`: `step` is the size of the last Newton correction relative to
+    `|v|`, the convergence measure (0 up to round-off for an affine condition).
+    """
+    terms = scene.terms
+    v_known = scene.v_prescribed
+    if not any(scene.unknown):
+        v2 = v_known
+        return v2, granular_temperature(expand(v2), T_g_state, p), jnp.zeros(())
+    unknown = jnp.array(scene.unknown)
+    target, target_rate = scene.program.target_and_rate(t)
+    a = rates.effective_a(p, terms)
+    sig_e = elastic_stress_part(u, rho, p, terms)
+    J_u, J_rho = jax.jacfwd(elastic_stress_part, argnums=(0, 1))(u, rho, p, terms)
+
+    def residual(v2: Array, T_g_fixed: ArrayLike | None) -> Array:
+        v = expand(v2)
+        T_g = granular_temperature(v, T_g_state, p) if T_g_fixed is None else T_g_fixed
+        du = rates.elastic_strain_rate(u, v, T_g, p, terms)
+        drho = rates.density_rate(rho, v)
+        sig, dsig = sig_e, J_u @ du + J_rho * drho
+        if terms.P_T:
+            P_T, dPT_drho = jax.value_and_grad(energy.P_T, argnums=1)(T_g, rho, p, a)
+            sig, dsig = sig + P_T, dsig + dPT_drho * drho
+        ctrl = reduce(dsig) - target_rate - (target - reduce(sig)) / scene.drift_time
+        return jnp.where(unknown, ctrl, v2 - v_known)
+
+    def step(v2: Array, T_g_fixed: ArrayLike | None) -> Array:
+        r, J = _value_and_jacobian(lambda x: residual(x, T_g_fixed), v2)
+        return v2 - solve2(J, r)
+
+    v2 = jnp.where(unknown, 0.0, v_known)
+    if T_g_state is not None:
+        v_prev = jax.lax.stop_gradient(step(v2, None))
+        v_new = step(v_prev, None)
+    else:
+        if guess is None:
+            v2 = jax.lax.stop_gradient(step(v2, jnp.asarray(0.0)))  # elastic guess
+        else:
+            v2 = jax.lax.stop_gradient(jnp.where(unknown, guess, v_known))
+        iters = newton_iters if guess is None else max(2, newton_iters // 2)
+        for _ in range(iters - 1):
+            v2 = jax.lax.stop_gradient(step(v2, None))
+        v_prev = v2
+        v_new = step(v2, None)
+    scale = jnp.max(jnp.abs(v_new)) + 1e-300
+    rel_step = jnp.max(jnp.abs(v_new - v_prev)) / scale
+    return v_new, granular_temperature(expand(v_new), T_g_state, p), rel_step

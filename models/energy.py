@@ -1,0 +1,168 @@
+"""The GSH energy and everything derived from it by automatic differentiation.
+
+`w1` (den2, den4, den5) is the elastic energy density of the elastic strain `u_ij`;
+`w2` (n4c) the granular part, carried by the granular entropy `s_g`. The elastic stress
+`pi_ij = -dw1/du_ij`, the stiffness `M_ijkl = d^2 w1/du_ij du_kl` and the pressure of
+agitated grains `P_T` (n4, den11) are derived here with `jax.grad` / `jax.hessian`; no
+stress formula is written by hand (the closed forms live in the tests).
+
+Signs: GSH convention, `Delta = -u_ll > 0` in compression, `pi` positive in compression.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+from jax.typing import ArrayLike
+
+from .params import Params
+
+_SQRT2 = 2.0**0.5
+
+
+def invariants(u: Array) -> tuple[Array, Array]:
+    """`Delta = -u_ll` and `u_s^2 = u*_ij u*_ij` of a 3x3 elastic strain (den2)."""
+    tr = jnp.trace(u)
+    dev = u - tr / 3.0 * jnp.eye(3, dtype=u.dtype)
+    return -tr, jnp.sum(dev * dev)
+
+
+def B1(rho: ArrayLike, p: Params) -> Array:
+    """Density factor `B1 = [(rho - rho*_lp)/(rho_cp - rho)]^n_B` (den4); 0 outside its range."""
+    num = rho - p.rho_lp_star
+    den = p.rho_cp - rho
+    ok = (num > 0) & (den > 0)
+    ratio = jnp.where(ok, num / jnp.where(ok, den, 1.0), 1.0)
+    return jnp.where(ok, ratio**p.n_B, 0.0)
+
+
+def C_factor(Delta: Array, us2: Array, rho: ArrayLike, p: Params) -> Array:
+    """Cap factor `2C = 1 + tanh[(Delta0 - Delta)/Delta1]`, `Delta0 = k1 rho - k2 u_s^2 - k3` (den5)."""
+    Delta0 = p.k1 * rho - p.k2 * us2 - p.k3
+    return 0.5 * (1.0 + jnp.tanh((Delta0 - Delta) / p.Delta1))
+
+
+def w1(u: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
+    """Elastic energy density `w1 = B sqrt(Delta) (2 Delta^2/5 + u_s^2/xi)` [Pa] (den2).
+
+    Args:
+        u: elastic strain, shape (3, 3), GSH signs.
+        rho: density [kg/m^3].
+        p: parameters.
+        use_C: include the cap factor `C` of den5 (else `C = 1`).
+
+    The energy is set to 0 where `Delta <= 0` (grains out of contact); the integrator flags
+    such states, and the double `where` keeps gradients finite there.
+    """
+    Delta, us2 = invariants(u)
+    pos = Delta > 0
+    D = jnp.where(pos, Delta, 1.0)
+    B = p.B0 * B1(rho, p)
+    if use_C:
+        B = B * C_factor(D, us2, rho, p)
+    w = B * jnp.sqrt(D) * (0.4 * D * D + us2 / p.xi)
+    return jnp.where(pos, w, 0.0)
+
+
+def diag_tensor(u_diag: Array) -> Array:
+    """A principal (diagonal) strain 3-vector as a 3x3 tensor."""
+    return jnp.diag(u_diag)
+
+
+def w1_diag(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
+    """`w1` of a diagonal strain `diag(u_diag)`; principal axes are fixed in element tests."""
+    return w1(diag_tensor(u_diag), rho, p, use_C)
+
+
+def elastic_stress(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
+    """Principal elastic stresses `pi_ii = -dw1/du_ii` [Pa], shape (3,) (n1 and den2)."""
+    return -jax.grad(w1_diag)(u_diag, rho, p, use_C)
+
+
+def stiffness(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
+    """Principal block of the stiffness `M_iijj = d^2 w1/du_ii du_jj` [Pa], shape (3, 3) (n2)."""
+    return jax.hessian(w1_diag)(u_diag, rho, p, use_C)
+
+
+def _mandel_to_tensor(x: Array) -> Array:
+    """Mandel 6-vector (11, 22, 33, sqrt2 23, sqrt2 13, sqrt2 12) -> symmetric 3x3 tensor."""
+    s = x[3:] / _SQRT2
+    return jnp.array([[x[0], s[2], s[1]], [s[2], x[1], s[0]], [s[1], s[0], x[2]]])
+
+
+def _tensor_to_mandel(u: Array) -> Array:
+    return jnp.array(
+        [u[0, 0], u[1, 1], u[2, 2], _SQRT2 * u[1, 2], _SQRT2 * u[0, 2], _SQRT2 * u[0, 1]]
+    )
+
+
+def stiffness_mandel(u: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
+    """Full stiffness `d^2 w1/du du` in Mandel (orthonormal) notation, shape (6, 6)."""
+
+    def w(x: Array) -> Array:
+        return w1(_mandel_to_tensor(x), rho, p, use_C)
+
+    return jax.hessian(w)(_tensor_to_mandel(u))
+
+
+def min_stiffness_eigenvalue(u: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
+    """Smallest eigenvalue of the full stiffness [Pa]; `w1` is convex at `u` iff it is > 0.
+
+    The seed codes yield into the energy (section "Yield Surfaces"): beyond the convex
+    region no stable elastic solution exists. Accepts a 3x3 tensor or a principal 3-vector.
+    """
+    u = diag_tensor(u) if u.ndim == 1 else u
+    return jnp.linalg.eigvalsh(stiffness_mandel(u, rho, p, use_C))[0]
+
+
+def _min_eig_sym3(A: Array) -> Array:
+    """Smallest eigenvalue of a symmetric 3x3 matrix, closed form (trigonometric method)."""
+    q = jnp.trace(A) / 3.0
+    p1 = A[0, 1] ** 2 + A[0, 2] ** 2 + A[1, 2] ** 2
+    p2 = (A[0, 0] - q) ** 2 + (A[1, 1] - q) ** 2 + (A[2, 2] - q) ** 2 + 2.0 * p1
+    pp = jnp.sqrt(p2 / 6.0)
+    iso = pp <= 1e-14 * jnp.abs(q)
+    Bm = (A - q * jnp.eye(3, dtype=A.dtype)) / jnp.where(iso, 1.0, pp)
+    r = jnp.clip(jnp.linalg.det(Bm) / 2.0, -1.0, 1.0)
+    phi = jnp.arccos(r) / 3.0
+    return jnp.where(iso, q, q + 2.0 * pp * jnp.cos(phi + 2.0 * jnp.pi / 3.0))
+
+
+def min_stiffness_eigenvalue_principal(u_diag: Array, rho: ArrayLike, p: Params,
+                                       use_C: bool = False) -> Array:
+    """`min_stiffness_eigenvalue` for a principal (diagonal) strain, without a 6x6 eigensolve.
+
+    For an isotropic energy at a diagonal strain the Mandel stiffness is block diagonal: the
+    3x3 normal block and three uncoupled shear entries; the minimum over both is the full
+    minimum (checked against `min_stiffness_eigenvalue` in the tests).
+    """
+    H = stiffness_mandel(diag_tensor(u_diag), rho, p, use_C)
+    return jnp.minimum(_min_eig_sym3(H[:3, :3]), jnp.min(jnp.diagonal(H)[3:]))
+
+
+def rho_b(rho: ArrayLike, p: Params, a: ArrayLike) -> Array:
+    """`rho b(rho)` with `b = b0 (1 - rho/rho_cp)^a` [kg s^2/m^5] (den11)."""
+    x = jnp.maximum(1.0 - rho / p.rho_cp, 1e-300)
+    return rho * p.b0 * x**a
+
+
+def w2(s_g: ArrayLike, rho: ArrayLike, p: Params, a: ArrayLike) -> Array:
+    """Granular energy `w2 = s_g^2/(2 rho b)` [Pa] (n4c)."""
+    return s_g * s_g / (2.0 * rho_b(rho, p, a))
+
+
+def granular_entropy(T_g: ArrayLike, rho: ArrayLike, p: Params, a: ArrayLike) -> Array:
+    """`s_g = rho b T_g`, the inverse of `T_g = dw2/ds_g` (n4c)."""
+    return rho_b(rho, p, a) * T_g
+
+
+def P_T(T_g: ArrayLike, rho: ArrayLike, p: Params, a: ArrayLike) -> Array:
+    """Pressure of agitated grains [Pa] from the energy: `P_T = -w2 + rho dw2/drho + s_g dw2/ds_g`.
+
+    This is n4 restricted to `w2` (the Euler relation at constant `s_g v`); for
+    `b = b0 (1 - rho/rho_cp)^a` it equals den11. `a = 0` gives `P_T = 0`.
+    """
+    s_g = granular_entropy(T_g, rho, p, a)
+    dw_drho, dw_dsg = jax.grad(w2, argnums=(1, 0))(s_g, rho, p, a)
+    return -w2(s_g, rho, p, a) + rho * dw_drho + s_g * dw_dsg

@@ -1,0 +1,271 @@
+"""One driver for every scene: `simulate(params, scene, solver) -> Result`.
+
+The state is `(u_r, u_a, rho, eps_r, eps_a[, T_g])`: principal elastic strains, density,
+total (natural) strains `int v dt` and, when the scene keeps it, the granular temperature.
+It is integrated with diffrax in units of its initial scale, so that one relative
+tolerance means the same for every component. Nothing here raises inside `jit`: the
+`Result` carries a `Status` and the first output index at which it applies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from . import energy, rates
+from .control import solve_velocity
+from .params import Params
+from .scenes import Scene, expand, reduce
+from .status import Status
+from .transport import Tg_stationary
+
+SOLVERS = ("rk4", "tsit5", "kvaerno5", "kvaerno5-fixed")
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """Static solver choice.
+
+    - `rk4`: classical Runge-Kutta, `substeps` equal steps per output interval, in a
+      `lax.scan`; the control's Newton is warm-started from the previous step. Explicit:
+      for reduced (stationary-`T_g`), non-stiff scenes.
+    - `tsit5`: adaptive explicit (diffrax), `rtol`/`atol` on the scaled state.
+    - `kvaerno5`: adaptive implicit (diffrax), for the stiff dynamic `T_g` equation.
+    - `kvaerno5-fixed`: implicit with `substeps` equal steps per output interval.
+
+    Explicit solvers on a dynamic-`T_g` scene are refused: through the stiff `T_g` equation
+    their gradients were measured to be wrong (tests/test_gradients.py).
+    """
+
+    name: str = "rk4"
+    rtol: float = 1e-6
+    atol: float = 1e-9
+    substeps: int = 1
+    max_steps: int = 100_000
+    newton_iters: int = 4
+
+    def __post_init__(self) -> None:
+        if self.name not in SOLVERS:
+            raise ValueError(f"unknown solver '{self.name}' (choose from {', '.join(SOLVERS)})")
+        if not (0 < self.rtol < 1 and self.atol > 0):
+            raise ValueError("rtol must be in (0, 1) and atol positive")
+        if self.substeps < 1 or self.newton_iters < 1:
+            raise ValueError("substeps and newton_iters must be at least 1")
+
+    @property
+    def fixed(self) -> bool:
+        return self.name in ("rk4", "kvaerno5-fixed")
+
+    @property
+    def implicit(self) -> bool:
+        return self.name.startswith("kvaerno")
+
+
+def default_solver(scene: Scene) -> SolverConfig:
+    """The scene's default solver (chosen from the work-precision benchmark)."""
+    if scene.terms.dynamic:
+        return SolverConfig("kvaerno5", rtol=1e-6, atol=1e-9)
+    return SolverConfig("rk4", substeps=1)
+
+
+def check_solver(scene: Scene, solver: SolverConfig) -> None:
+    """Refuse combinations whose gradients are known to be wrong (outside `jit`)."""
+    if scene.terms.dynamic and not solver.implicit:
+        raise ValueError(
+            f"solver '{solver.name}' is explicit but the scene keeps the stiff dynamic T_g "
+            "equation; use 'kvaerno5' (or Tg='stationary')"
+        )
+
+
+class Result(eqx.Module):
+    """A simulated curve at the scene's output times, soil-mechanics signs, SI units.
+
+    `status` is the first failure met (`Status.OK` if none) and `fail_index` the first
+    output index that is not valid (`n` if all are); values from there on are not to be
+    used. `valid` is the mask of usable points.
+    """
+
+    t: Array
+    eps_a: Array  # axial natural strain, compression positive
+    eps_v: Array  # volumetric natural strain ln(rho/rho0), contraction positive
+    q: Array  # sigma_a - sigma_r [Pa]
+    p: Array  # (sigma_a + 2 sigma_r)/3 [Pa]
+    e: Array  # void ratio
+    T_g: Array  # granular temperature [m^2/s^2]
+    Delta: Array  # elastic compression -u_ll
+    u_s: Array  # elastic shear strain sqrt(u*:u*)
+    min_eig: Array  # smallest eigenvalue of the stiffness [Pa] (convexity)
+    status: Array
+    fail_index: Array
+
+    @property
+    def valid(self) -> Array:
+        return jnp.arange(self.t.shape[-1]) < self.fail_index[..., None]
+
+    @property
+    def fail_eps_a(self) -> Array:
+        """Axial strain at the first invalid point (NaN if the curve is complete)."""
+        i = jnp.minimum(self.fail_index, self.t.shape[-1] - 1)
+        return jnp.where(self.fail_index < self.t.shape[-1],
+                         jnp.take_along_axis(self.eps_a, i[..., None], -1)[..., 0], jnp.nan)
+
+
+def initial_Delta(p: Params, scene: Scene, iters: int = 5) -> Array:
+    """`Delta0` with `sigma^s(u0, rho0) = p0` for isotropic `u0 = -(Delta0/3) 1`.
+
+    Newton in `log Delta` on `log sigma^s`: exact in one step for a power law, so a few
+    iterations converge for any energy; the stress is the AD-derived one.
+    """
+
+    def log_sigma(x: Array) -> Array:
+        u = -jnp.exp(x) / 3.0 * jnp.ones(3)
+        s = rates.static_stress(u, scene.rho0, scene.Tg0, p, scene.terms)
+        return jnp.log(jnp.maximum(jnp.sum(s) / 3.0, 1e-300))
+
+    x = jnp.log(1e-3)
+    target = jnp.log(scene.p0)
+    for _ in range(iters):
+        x = x - (log_sigma(x) - target) / jax.grad(log_sigma)(x)
+    return jnp.exp(x)
+
+
+def _unpack(y: Array, dynamic: bool):
+    u = expand(y[0:2])
+    T_g = y[5] if dynamic else None
+    return u, y[2], T_g
+
+
+def _rates(t, y, p: Params, scene: Scene, solver: SolverConfig, guess=None):
+    """State rates and the control's solution `(v2, T_g, rel_step)` at `(t, y)`."""
+    u, rho, T_g = _unpack(y, scene.terms.dynamic)
+    v2, T_used, rel_step = solve_velocity(t, u, rho, T_g, p, scene, solver.newton_iters, guess)
+    v = expand(v2)
+    du = rates.elastic_strain_rate(u, v, T_used, p, scene.terms)
+    parts = [reduce(du), rates.density_rate(rho, v)[None], v2]
+    if scene.terms.dynamic:
+        parts.append(rates.Tg_rate(T_g, rho, v, p, scene.terms)[None])
+    return jnp.concatenate(parts), (v2, T_used, rel_step)
+
+
+def _observe(y, control, p: Params, scene: Scene):
+    """Outputs and failure flags at one saved state, given the control's solution there."""
+    v2, T_used, rel_step = control
+    u, rho, _ = _unpack(y, scene.terms.dynamic)
+    sig = rates.stress(u, rho, T_used, expand(v2), p, scene.terms)
+    s_r, s_a = sig[0], sig[2]
+    Delta, us2 = energy.invariants(jnp.diag(u))
+    min_eig = energy.min_stiffness_eigenvalue_principal(u, rho, p, scene.terms.cap)
+    out = dict(
+        eps_a=-y[4], eps_v=jnp.log(rho / scene.rho0), q=s_a - s_r, p=(s_a + 2.0 * s_r) / 3.0,
+        e=scene.rho_s / rho - 1.0, T_g=T_used, Delta=Delta, u_s=jnp.sqrt(us2), min_eig=min_eig,
+    )
+    finite = jnp.all(jnp.isfinite(y)) & jnp.all(jnp.stack([jnp.isfinite(x) for x in out.values()]))
+    contact = (Delta > 0) & (rho > p.rho_lp_star) & (rho < p.rho_cp)
+    flags = jnp.stack([~finite, ~contact, min_eig <= 0, rel_step > 1e-6])
+    return out, flags
+
+
+_FLAG_STATUS = jnp.array([Status.NONFINITE, Status.LOST_CONTACT, Status.YIELD, Status.CONTROL])
+
+
+def _rk4_scan(field, z0: Array, ts: Array, substeps: int):
+    """Classical RK4 on the output grid; returns states and control solutions at `ts`.
+
+    The first stage of each interval is evaluated at an output time, so its control
+    solution is the one reported there; each stage warm-starts the Newton iteration.
+    """
+    h = (ts[1] - ts[0]) / substeps
+
+    def interval(carry, t_k):
+        z, guess = carry
+        k1, aux = field(t_k, z, guess)
+        out = (z, aux)
+        for i in range(substeps):
+            t = t_k + i * h
+            if i > 0:
+                k1, _ = field(t, z, guess)
+            k2, a2 = field(t + h / 2, z + h / 2 * k1, guess)
+            k3, _ = field(t + h / 2, z + h / 2 * k2, a2[0])
+            k4, a4 = field(t + h, z + h * k3, a2[0])
+            z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            guess = a4[0]
+        return (z, guess), out
+
+    _, aux0 = field(ts[0], z0, None)
+    (z_end, guess), (zs, auxs) = jax.lax.scan(interval, (z0, aux0[0]), ts[:-1])
+    _, aux_end = field(ts[-1], z_end, guess)
+    zs = jnp.concatenate([zs, z_end[None]])
+    auxs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), auxs, aux_end)
+    return zs, auxs
+
+
+def simulate(p: Params, scene: Scene, solver: SolverConfig | None = None) -> Result:
+    """Integrate the uniform GSH equations along the scene's program.
+
+    Pure and traceable: `jax.jit`, `jax.vmap` over `p` (or scene arrays) and `jax.grad`
+    apply. `solver` defaults to `default_solver(scene)`.
+    """
+    solver = default_solver(scene) if solver is None else solver
+    check_solver(scene, solver)
+    dyn = scene.terms.dynamic
+    D0 = initial_Delta(p, scene)
+    y0 = [-D0 / 3.0, -D0 / 3.0, scene.rho0, 0.0, 0.0] + ([scene.Tg0] if dyn else [])
+    y0 = jnp.stack([jnp.asarray(x, jnp.float64) for x in y0])
+    # scales: strains by Delta0 (elastic) and by the largest total strain, T_g by its
+    # stationary value at the loading rate, so that rtol is meaningful for each component
+    vmag = jnp.max(jnp.abs(scene.v_prescribed)) + scene.program.omega * 1e-3
+    eps_scale = jnp.maximum(vmag * scene.t_end, 1e-3)
+    scale = [D0, D0, scene.rho0, eps_scale, eps_scale]
+    if dyn:
+        scale.append(jnp.maximum(Tg_stationary(jnp.array([0.0, 0.0, vmag]), p), 1e-30))
+    scale = jax.lax.stop_gradient(jnp.stack(scale))
+    ts = scene.times
+    n = scene.n
+
+    if solver.name == "rk4":
+        def field(t, z, guess):
+            dy, aux = _rates(t, z * scale, p, scene, solver, guess)
+            return dy / scale, aux
+
+        zs, control = _rk4_scan(field, y0 / scale, ts, solver.substeps)
+        ys = zs * scale
+        ok = jnp.asarray(True)
+        solver_status = jnp.asarray(Status.SOLVER)
+    else:
+        def vf(t, z, args):
+            return _rates(t, z * scale, p, scene, solver)[0] / scale
+
+        method = diffrax.Kvaerno5() if solver.implicit else diffrax.Tsit5()
+        if solver.fixed:
+            dt0 = scene.t_end / ((n - 1) * solver.substeps)
+            controller = diffrax.ConstantStepSize()
+            max_steps = (n - 1) * solver.substeps + 1
+        else:
+            dt0 = None
+            controller = diffrax.PIDController(rtol=solver.rtol, atol=solver.atol)
+            max_steps = solver.max_steps
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(vf), method, t0=0.0, t1=scene.t_end, dt0=dt0, y0=y0 / scale,
+            saveat=diffrax.SaveAt(ts=ts), stepsize_controller=controller,
+            max_steps=max_steps, throw=False,
+        )
+        ys = sol.ys * scale
+        control = jax.vmap(lambda t, y: _rates(t, y, p, scene, solver)[1])(ts, ys)
+        ok = sol.result == diffrax.RESULTS.successful
+        max_steps_hit = sol.result == diffrax.RESULTS.max_steps_reached
+        solver_status = jnp.where(max_steps_hit, Status.MAX_STEPS, Status.SOLVER)
+
+    out, flags = jax.vmap(lambda y, c: _observe(y, c, p, scene))(ys, control)
+    any_flag = jnp.any(flags, axis=1)
+    first = jnp.where(jnp.any(any_flag), jnp.argmax(any_flag), n)
+    flag_status = _FLAG_STATUS[jnp.argmax(flags[jnp.minimum(first, n - 1)])]
+    status = jnp.where(first < n, flag_status, jnp.where(ok, Status.OK, solver_status))
+    # a solver failure with no flagged point cannot be localised: the whole curve is invalid
+    first = jnp.where(ok | (first < n), first, 0)
+    return Result(t=ts, status=status.astype(jnp.int32), fail_index=first.astype(jnp.int32),
+                  **out)

@@ -1,0 +1,29 @@
+"""Outcome codes of a simulation: a result carries its status instead of raising in `jit`."""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class Status(IntEnum):
+    """Why a curve ends where it ends; `OK` means every output point is valid."""
+
+    OK = 0
+    MAX_STEPS = 1  # the adaptive solver ran out of steps
+    YIELD = 2  # the state left the convex region of w1 (no stable elastic solution)
+    NONFINITE = 3  # a NaN or Inf appeared in the state or outputs
+    CONTROL = 4  # the unknown rates could not be found (Newton did not converge)
+    LOST_CONTACT = 5  # Delta <= 0 or density outside (rho*_lp, rho_cp): grains out of contact
+    SOLVER = 6  # any other solver failure
+
+    @property
+    def message(self) -> str:
+        return {
+            Status.OK: "ok",
+            Status.MAX_STEPS: "maximum number of solver steps reached",
+            Status.YIELD: "left the convex region of the elastic energy (yield)",
+            Status.NONFINITE: "non-finite value in the solution",
+            Status.CONTROL: "control equations did not converge",
+            Status.LOST_CONTACT: "grains lost contact (Delta <= 0 or density out of range)",
+            Status.SOLVER: "solver failure",
+        }[self]

@@ -1,0 +1,51 @@
+"""Which terms of the uniform GSH equations a scene keeps (DESIGN.md section 3).
+
+A `Terms` is static configuration (hashable, not traced): changing it recompiles, while
+parameters stay traced. The full model is `Terms(Tg="dynamic", cap=..., P_T=True,
+viscous=True)`; each reduction below removes one group of terms:
+
+| field      | reduction when False / "stationary" | valid when |
+|------------|--------------------------------------|------------|
+| `Tg`       | stationary `T_g` from n9              | loading slow against the `T_g` relaxation |
+| `cap`      | `C = 1`                                | far from the caps / virgin consolidation |
+| `P_T`      | `a = 0`: no `P_T`, no `b'(rho)` term   | `T_g^2` terms negligible (quasi-static) |
+| `viscous`  | no `eta_g`, `zeta_g` stress            | `eta1 T_g v_s << P` |
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from .variants import VARIANTS
+
+
+@dataclass(frozen=True)
+class Terms:
+    """Static choice of kept terms and of the model variant."""
+
+    Tg: str = "stationary"
+    cap: bool = False
+    P_T: bool = True
+    viscous: bool = True
+    model: str = "seed"
+
+    def __post_init__(self) -> None:
+        if self.Tg not in ("dynamic", "stationary"):
+            raise ValueError(f"Tg must be 'dynamic' or 'stationary', got {self.Tg!r}")
+        if self.model not in VARIANTS:
+            raise ValueError(f"unknown model '{self.model}' (choose from {', '.join(VARIANTS)})")
+
+    @property
+    def dynamic(self) -> bool:
+        return self.Tg == "dynamic"
+
+    def full(self) -> Terms:
+        """Every term kept (the reference of the reduction benchmarks); the cap stays as given."""
+        return replace(self, Tg="dynamic", P_T=True, viscous=True)
+
+    def label(self) -> str:
+        """Short text naming the kept terms, e.g. `Tg=stationary,C=1,P_T,viscous`."""
+        parts = [f"Tg={self.Tg}", "C" if self.cap else "C=1"]
+        parts.append("P_T" if self.P_T else "a=0")
+        parts.append("viscous" if self.viscous else "no-viscous")
+        return ",".join(parts)

@@ -1,0 +1,58 @@
+"""Transport coefficients of the seed: all proportional to, or affine in, `T_g` (n2a, n13).
+
+`1/tau = lambda T_g`, `1/tau1 = lambda1 T_g` (n2a); `eta_g = eta1 T_g`, `zeta_g = zeta1 T_g`,
+`gamma = gamma0 + gamma1 T_g` (n13 with `eta0 = zeta0 = 0`, as the seed assumes). The seed
+leaves their state dependence open; a model variant may replace these functions.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax import Array
+from jax.typing import ArrayLike
+
+from .params import Params
+
+
+def shear_strain_source(v_diag: Array) -> tuple[Array, Array]:
+    """`v_s^2 = v*_ij v*_ij` and `v_ll` of a principal velocity gradient (n8)."""
+    v_ll = jnp.sum(v_diag)
+    dev = v_diag - v_ll / 3.0
+    return jnp.sum(dev * dev), v_ll
+
+
+def Tg_source(v_diag: Array, p: Params) -> Array:
+    """Production of granular entropy per `T_g`: `eta1 v_s^2 + zeta1 v_ll^2` (n8 / T_g)."""
+    v_s2, v_ll = shear_strain_source(v_diag)
+    return p.eta1 * v_s2 + p.zeta1 * v_ll * v_ll
+
+
+def Tg_loss(T_g: ArrayLike, p: Params) -> Array:
+    """Loss of granular entropy per `T_g`: `gamma T_g = gamma0 T_g + gamma1 T_g^2` (n8, n13)."""
+    return (p.gamma0 + p.gamma1 * T_g) * T_g
+
+
+def Tg_stationary(v_diag: Array, p: Params) -> Array:
+    """Stationary granular temperature, the positive root of n9 with n13.
+
+    `gamma1 T_g^2 + gamma0 T_g = eta1 v_s^2 + zeta1 v_ll^2`, written as
+    `T_g = 2 S / (gamma0 + sqrt(gamma0^2 + 4 gamma1 S))` so that it is exact for
+    `gamma1 -> 0` and `gamma0 -> 0` alike; `T_g = 0` at rest with finite gradients.
+    """
+    S = Tg_source(v_diag, p)
+    disc = p.gamma0 * p.gamma0 + 4.0 * p.gamma1 * S
+    pos = disc > 0
+    root = jnp.where(pos, jnp.sqrt(jnp.where(pos, disc, 1.0)), 0.0)
+    den = p.gamma0 + root
+    ok = den > 0
+    return jnp.where(ok, 2.0 * S / jnp.where(ok, den, 1.0), 0.0)
+
+
+def relaxation_rates(T_g: ArrayLike, p: Params) -> tuple[Array, Array]:
+    """`1/tau = lambda T_g` and `1/tau1 = lambda1 T_g` [1/s] (n2a)."""
+    return p.lambda_ * T_g, p.lambda1 * T_g
+
+
+def viscosities(T_g: ArrayLike, p: Params) -> tuple[Array, Array]:
+    """`eta_g = eta1 T_g` and `zeta_g = zeta1 T_g` [Pa s] (n13)."""
+    return p.eta1 * T_g, p.zeta1 * T_g
