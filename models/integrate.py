@@ -10,6 +10,7 @@ tolerance means the same for every component. Nothing here raises inside `jit`: 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import diffrax
 import equinox as eqx
@@ -181,19 +182,26 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int):
     """
     h = (ts[1] - ts[0]) / substeps
 
+    def rk4_step(z, guess, t, k1):
+        k2, a2 = field(t + h / 2, z + h / 2 * k1, guess)
+        k3, _ = field(t + h / 2, z + h / 2 * k2, a2[0])
+        k4, a4 = field(t + h, z + h * k3, a2[0])
+        return z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), a4[0]
+
+    def substep(i, carry):
+        z, guess, t_k = carry
+        t = t_k + i * h
+        k1, _ = field(t, z, guess)
+        z, guess = rk4_step(z, guess, t, k1)
+        return z, guess, t_k
+
     def interval(carry, t_k):
         z, guess = carry
         k1, aux = field(t_k, z, guess)
         out = (z, aux)
-        for i in range(substeps):
-            t = t_k + i * h
-            if i > 0:
-                k1, _ = field(t, z, guess)
-            k2, a2 = field(t + h / 2, z + h / 2 * k1, guess)
-            k3, _ = field(t + h / 2, z + h / 2 * k2, a2[0])
-            k4, a4 = field(t + h, z + h * k3, a2[0])
-            z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            guess = a4[0]
+        z, guess = rk4_step(z, guess, t_k, k1)
+        if substeps > 1:
+            z, guess, _ = jax.lax.fori_loop(1, substeps, substep, (z, guess, t_k))
         return (z, guess), out
 
     _, aux0 = field(ts[0], z0, None)
@@ -204,11 +212,14 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int):
     return zs, auxs
 
 
+@partial(jax.jit, static_argnums=2)
 def simulate(p: Params, scene: Scene, solver: SolverConfig | None = None) -> Result:
     """Integrate the uniform GSH equations along the scene's program.
 
-    Pure and traceable: `jax.jit`, `jax.vmap` over `p` (or scene arrays) and `jax.grad`
-    apply. `solver` defaults to `default_solver(scene)`.
+    Compiled once per scene structure (kind, `n`, terms) and solver; scene numbers (`p0`,
+    `e0`, rates) and parameters are traced, so `jax.vmap` over `p` (or scene arrays) and
+    `jax.grad` apply. `solver` defaults to `default_solver(scene)`. Raises `ValueError` at
+    trace time for a refused scene/solver combination, never inside the compiled code.
     """
     solver = default_solver(scene) if solver is None else solver
     check_solver(scene, solver)

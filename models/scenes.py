@@ -196,3 +196,19 @@ def make_scene(
         p0=_f(p0), e0=_f(e0), rho_s=_f(rho_s), Tg0=_f(Tg0), t_end=_f(t_end),
         drift_time=_f(time_scale / 100.0),
     )
+
+
+def check_initial_state(p, scene: Scene) -> None:
+    """Refuse (outside `jit`) an initial density outside `(rho_lp, rho_cp)`, naming `e0`.
+
+    Below `rho_lp` the seed's elastic energy is not convex in the density (no elastic
+    solution, den4); at `rho_cp` it diverges.
+    """
+    rho0 = float(scene.rho0)
+    lp, cp = float(p.rho_lp), float(p.rho_cp)
+    if not (lp < rho0 < cp):
+        rs = float(scene.rho_s)
+        raise ValueError(
+            f"e0 = {float(scene.e0):g} gives rho0 = {rho0:.1f} kg/m^3 outside (rho_lp, rho_cp) = "
+            f"({lp:g}, {cp:g}); e0 must lie in ({rs / cp - 1:.4f}, {rs / lp - 1:.4f})"
+        )

@@ -1,0 +1,124 @@
+"""The `gsh` command line: `gsh simulate`, `gsh bench forward`.
+
+User errors (bad file, unknown key, unphysical value, solver failure) print one line,
+`gsh: error: ...`, and exit with status 2, writing nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from .io import UserError
+
+
+def _solver_args(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--solver", default=None,
+                    help="rk4 | tsit5 | kvaerno5 | kvaerno5-fixed (default: the scene's)")
+    ap.add_argument("--rtol", type=float, default=1e-6, help="relative tolerance (adaptive)")
+    ap.add_argument("--substeps", type=int, default=None,
+                    help="steps per output interval (fixed-step solvers; default 1)")
+
+
+def _solver(args, scene):
+    import models
+
+    if args.solver is None and args.substeps is None:
+        return models.default_solver(scene) if args.rtol == 1e-6 else replace(
+            models.default_solver(scene), rtol=args.rtol, atol=args.rtol * 1e-3)
+    name = args.solver or models.default_solver(scene).name
+    try:
+        cfg = models.SolverConfig(name=name, rtol=args.rtol, atol=args.rtol * 1e-3,
+                                  substeps=args.substeps or 1)
+        models.integrate.check_solver(scene, cfg)
+    except ValueError as exc:
+        raise UserError(f"--solver: {exc}") from None
+    return cfg
+
+
+def cmd_simulate(args) -> int:
+    import jax
+
+    import models
+
+    from .io import load_params, load_scene, result_frame, write_csv
+
+    params, cap = load_params(args.params, model=args.model)
+    scene = load_scene(args.scene, params, model=args.model, cap=cap)
+    if args.full:
+        scene = scene.with_terms(scene.terms.full())
+    solver = _solver(args, scene)
+    t0 = time.perf_counter()
+    res = jax.jit(models.simulate, static_argnums=2)(params, scene, solver)
+    res.q.block_until_ready()
+    wall = time.perf_counter() - t0
+    status = models.Status(int(res.status))
+    k = int(res.fail_index)
+    if status != models.Status.OK and not (args.allow_partial and k > 1):
+        at = f" at eps_a = {float(res.eps_a[k]):.4g}" if k < scene.n else ""
+        raise UserError(f"simulation failed{at} (point {k} of {scene.n}): {status.message}"
+                        + ("; --allow-partial writes the valid part" if k > 1 else ""))
+    df = result_frame(res, upto=k)
+    write_csv(df, args.out)
+    if args.plot:
+        from .plots import plot_curves
+
+        plot_curves({Path(args.scene).stem: df}, args.plot)
+    print(f"{scene.kind} ({scene.terms.label()}, model {scene.terms.model}), solver {solver.name}: "
+          f"{status.message}, {k} of {scene.n} points in {wall:.2f} s (incl. compilation)")
+    last = df.iloc[-1]
+    print(f"  end: eps_a = {last.eps_a:.4g}, q = {last.q_kpa:.4g} kPa, p = {last.p_kpa:.4g} kPa, "
+          f"eps_v = {last.eps_v:.4g}, e = {last.e:.4g}; max q = {df.q_kpa.max():.4g} kPa")
+    print(f"  wrote {args.out}" + (f" and {args.plot}" if args.plot else ""))
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from . import bench
+
+    return bench.run(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="gsh", description=(
+        "Granular Solid Hydrodynamics element tests and their calibration."))
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    sp = sub.add_parser("simulate", help="simulate one element test (scene) to a CSV curve")
+    sp.add_argument("--scene", required=True, help="scene JSON (DESIGN.md section 7)")
+    sp.add_argument("--params", required=True, help="parameter JSON, canonical names, SI")
+    sp.add_argument("--out", required=True, help="output CSV")
+    sp.add_argument("--model", default="seed", choices=["seed", "alpha1"])
+    sp.add_argument("--full", action="store_true",
+                    help="keep every term (dynamic T_g, P_T, viscous stress)")
+    sp.add_argument("--plot", default=None, help="also write a PNG of the curves")
+    sp.add_argument("--allow-partial", action="store_true",
+                    help="on failure, write the valid part of the curve instead of nothing")
+    _solver_args(sp)
+    sp.set_defaults(func=cmd_simulate)
+
+    bp = sub.add_parser("bench", help="benchmarks (print measured figures)")
+    bp.add_argument("which", choices=["forward"], help="forward: speed of the integrator")
+    bp.add_argument("--repeats", type=int, default=20)
+    bp.add_argument("--batch", type=int, default=256)
+    bp.set_defaults(func=cmd_bench)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except UserError as exc:
+        print(f"gsh: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("gsh: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

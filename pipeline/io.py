@@ -1,0 +1,152 @@
+"""Files in and out: scene and parameter JSON, curve CSV. Conversions happen here only.
+
+Every problem with a user's file raises `UserError` with one line naming the file and the
+key; outputs are written atomically (a temporary file renamed into place), so a failed
+run leaves no partial file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+import models
+from models.params import ParamError, has_cap, make_params
+from models.scenes import KINDS, Scene, check_initial_state, make_scene
+
+
+class UserError(Exception):
+    """A problem with the user's input; the CLI prints it as one line and exits non-zero."""
+
+
+SCENE_KEYS = {
+    "kind": str, "p0_kpa": float, "e0": float, "rho_s": float, "axial_rate": float,
+    "eps_a_max": float, "n": int, "direction": str, "Tg": str, "Tg0": float,
+    "P_ampl_kpa": float, "q_ampl_kpa": float, "frequency": float, "phase_deg": float,
+    "cycles": float, "terms": dict, "name": str, "description": str,
+}
+TERMS_KEYS = {"Tg": str, "P_T": bool, "viscous": bool}
+REQUIRED_SCENE_KEYS = ("kind", "p0_kpa", "e0")
+
+
+def read_json(path: str | Path) -> dict[str, Any]:
+    """A JSON object from `path`, or `UserError` naming the file and the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: file not found")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{path}: malformed JSON ({exc.msg} at line {exc.lineno})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot read ({exc})") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: expected a JSON object of keys")
+    return data
+
+
+def _typed(path: Path, key: str, value: Any, typ: type) -> Any:
+    if typ is float and isinstance(value, int | float) and not isinstance(value, bool):
+        if not math.isfinite(value):
+            raise UserError(f"{path}: key '{key}' must be finite, got {value}")
+        return float(value)
+    if typ is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if isinstance(value, typ) and (typ is not int or not isinstance(value, bool)):
+        return value
+    raise UserError(f"{path}: key '{key}' must be {typ.__name__}, got {value!r}")
+
+
+def scene_from_dict(
+    data: dict[str, Any], source: str | Path = "scene", model: str = "seed", cap: bool = False
+) -> Scene:
+    """Build a `Scene` from the DESIGN.md section 7 keys (soil-mechanics units and signs)."""
+    path = Path(source)
+    unknown = sorted(set(data) - set(SCENE_KEYS))
+    if unknown:
+        raise UserError(f"{path}: unknown key '{unknown[0]}' (known: {', '.join(SCENE_KEYS)})")
+    for key in REQUIRED_SCENE_KEYS:
+        if key not in data:
+            raise UserError(f"{path}: missing key '{key}'")
+    kw = {k: _typed(path, k, v, SCENE_KEYS[k]) for k, v in data.items()}
+    if kw["kind"] not in KINDS:
+        raise UserError(f"{path}: key 'kind' = {kw['kind']!r} is not one of {', '.join(KINDS)}")
+    base = models.DEFAULT_TERMS[kw["kind"]]
+    overrides = dict(kw.pop("terms", {}))
+    bad = sorted(set(overrides) - set(TERMS_KEYS))
+    if bad:
+        raise UserError(f"{path}: unknown key 'terms.{bad[0]}' (known: {', '.join(TERMS_KEYS)})")
+    for k, v in overrides.items():
+        _typed(path, f"terms.{k}", v, TERMS_KEYS[k])
+    if "Tg" in kw:
+        overrides["Tg"] = kw.pop("Tg")
+    if overrides.get("Tg", "stationary") not in ("dynamic", "stationary"):
+        raise UserError(f"{path}: key 'Tg' must be 'dynamic' or 'stationary'")
+    terms = replace(base, **overrides, model=model, cap=cap)
+    kw.pop("name", None)
+    kw.pop("description", None)
+    try:
+        return make_scene(terms=terms, **kw)
+    except ValueError as exc:
+        raise UserError(f"{path}: {exc}") from None
+
+
+def load_params(path: str | Path, model: str = "seed") -> tuple[models.Params, bool]:
+    """Parameters from a JSON file of canonical names; returns `(params, cap_used)`."""
+    data = read_json(path)
+    if model == "seed" and data.get("alpha1", 0.0) not in (0, 0.0):
+        raise UserError(f"{path}: key 'alpha1' is used only by the model 'alpha1' (--model alpha1)")
+    try:
+        return make_params(data), has_cap(data)
+    except ParamError as exc:
+        raise UserError(f"{path}: {exc}") from None
+
+
+def load_scene(path: str | Path, params: models.Params, model: str = "seed",
+               cap: bool = False) -> Scene:
+    """A scene file, checked against the parameters (initial density in range)."""
+    scene = scene_from_dict(read_json(path), path, model=model, cap=cap)
+    try:
+        check_initial_state(params, scene)
+    except ValueError as exc:
+        raise UserError(f"{path}: {exc}") from None
+    return scene
+
+
+def result_frame(res: models.Result, upto: int | None = None) -> pd.DataFrame:
+    """Curve table in file units: strains natural, compression positive, stresses in kPa."""
+    k = res.t.shape[0] if upto is None else upto
+    col = lambda x: np.asarray(x)[:k]  # noqa: E731
+    return pd.DataFrame({
+        "eps_a": col(res.eps_a), "eps_v": col(res.eps_v), "q_kpa": col(res.q) / 1e3,
+        "p_kpa": col(res.p) / 1e3, "e": col(res.e), "T_g": col(res.T_g), "t_s": col(res.t),
+    })
+
+
+def atomic_write(path: str | Path, write: Callable[[Path], None]) -> None:
+    """Call `write(tmp)` on a temporary file beside `path`, then rename it into place."""
+    path = Path(path)
+    if path.parent and not path.parent.exists():
+        raise UserError(f"{path}: output folder {path.parent} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_csv(df: pd.DataFrame, path: str | Path) -> None:
+    """Write a curve table atomically, full float precision."""
+    atomic_write(path, lambda tmp: df.to_csv(tmp, index=False, float_format="%.10g"))
