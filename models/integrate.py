@@ -239,6 +239,10 @@ def simulate(p: Params, scene: Scene, solver: SolverConfig | None = None) -> Res
     n = scene.n
 
     if solver.name == "rk4":
+        # the drift correction is a relaxation at rate 1/t_c: keep it inside RK4's stability
+        h = scene.t_end / ((n - 1) * solver.substeps)
+        scene = eqx.tree_at(lambda s: s.drift_time, scene, jnp.maximum(scene.drift_time, h))
+
         def field(t, z, guess):
             dy, aux = _rates(t, z * scale, p, scene, solver, guess)
             return dy / scale, aux

@@ -194,7 +194,7 @@ def make_scene(
         kind=kind, terms=terms, unknown=unknown, n=int(n),
         v_prescribed=jnp.array(v, dtype=jnp.float64), program=program,
         p0=_f(p0), e0=_f(e0), rho_s=_f(rho_s), Tg0=_f(Tg0), t_end=_f(t_end),
-        drift_time=_f(time_scale / 100.0),
+        drift_time=_f(time_scale / 10.0),
     )
 
 
