@@ -11,7 +11,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from .integrate import SOLVERS, Result, SolverConfig, default_solver, simulate  # noqa: E402
-from .params import REGISTRY, Params, ParamError, default_params, make_params  # noqa: E402
+from .params import REGISTRY, ParamError, Params, default_params, make_params  # noqa: E402
 from .scenes import DEFAULT_TERMS, KINDS, Scene, make_scene  # noqa: E402
 from .status import Status  # noqa: E402
 from .terms import Terms  # noqa: E402

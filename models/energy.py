@@ -38,7 +38,10 @@ def B1(rho: ArrayLike, p: Params) -> Array:
 
 
 def C_factor(Delta: Array, us2: Array, rho: ArrayLike, p: Params) -> Array:
-    """Cap factor `2C = 1 + tanh[(Delta0 - Delta)/Delta1]`, `Delta0 = k1 rho - k2 u_s^2 - k3` (den5)."""
+    """Cap factor `2C = 1 + tanh[(Delta0 - Delta)/Delta1]`, `Delta0 = k1 rho - k2 u_s^2 - k3`.
+
+    den5: `C = 1` for `Delta << Delta0`, `C = 0` beyond; convexity is lost in between.
+    """
     Delta0 = p.k1 * rho - p.k2 * us2 - p.k3
     return 0.5 * (1.0 + jnp.tanh((Delta0 - Delta) / p.Delta1))
 

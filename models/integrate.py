@@ -9,6 +9,7 @@ tolerance means the same for every component. Nothing here raises inside `jit`: 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import partial
 
@@ -16,6 +17,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import optimistix
 from jax import Array
 
 from . import energy, rates
@@ -67,11 +69,15 @@ class SolverConfig:
         return self.name.startswith("kvaerno")
 
 
+MAX_STRAIN_STEP = 1e-3  # rk4 step in strain: q within ~1e-6 of the reference (bench forward)
+
+
 def default_solver(scene: Scene) -> SolverConfig:
-    """The scene's default solver (chosen from the work-precision benchmark)."""
+    """The scene's default solver: implicit adaptive for dynamic `T_g`, else RK4 in steps of
+    at most `MAX_STRAIN_STEP` strain (at `Lambda ~ 100` a step relaxes ~10 % of `u*`)."""
     if scene.terms.dynamic:
         return SolverConfig("kvaerno5", rtol=1e-6, atol=1e-9)
-    return SolverConfig("rk4", substeps=1)
+    return SolverConfig("rk4", substeps=max(1, math.ceil(scene.strain_step / MAX_STRAIN_STEP)))
 
 
 def check_solver(scene: Scene, solver: SolverConfig) -> None:
@@ -257,6 +263,9 @@ def simulate(p: Params, scene: Scene, solver: SolverConfig | None = None) -> Res
 
         method = diffrax.Kvaerno5() if solver.implicit else diffrax.Tsit5()
         if solver.fixed:
+            # no step rejection: the implicit stages' Newton needs its own tolerances
+            method = diffrax.Kvaerno5(root_finder=diffrax.VeryChord(
+                rtol=solver.rtol, atol=solver.atol, norm=optimistix.max_norm))
             dt0 = scene.t_end / ((n - 1) * solver.substeps)
             controller = diffrax.ConstantStepSize()
             max_steps = (n - 1) * solver.substeps + 1

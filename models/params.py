@@ -17,6 +17,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
@@ -63,9 +64,9 @@ REGISTRY: dict[str, ParamSpec] = {
                   lower_open=False),
         ParamSpec("lambda1", "s/m^2", 0.0, INF, 10.26, "trace strain relaxation 1/tau1 (n2a)",
                   lower_open=False),
-        ParamSpec("eta1", "Pa s^3/m^2", 0.0, INF, 1.0e6, "granular shear viscosity eta_g/T_g (n13)",
+        ParamSpec("eta1", "Pa s^3/m^2", 0.0, INF, 1.0e6, "granular shear viscosity eta_g/T_g",
                   lower_open=False),
-        ParamSpec("zeta1", "Pa s^3/m^2", 0.0, INF, 3.3e5, "granular bulk viscosity zeta_g/T_g (n13)",
+        ParamSpec("zeta1", "Pa s^3/m^2", 0.0, INF, 3.3e5, "granular bulk viscosity zeta_g/T_g",
                   lower_open=False),
         ParamSpec("gamma0", "Pa s^3/m^4", 0.0, INF, 1.0e-2, "T_g relaxation, linear part (n13)",
                   lower_open=False),
@@ -177,3 +178,8 @@ def make_params(values: Mapping[str, float] | None = None) -> Params:
 def default_params() -> Params:
     """The registry defaults (a documented starting point, not a calibration)."""
     return make_params({})
+
+
+def stack_params(sets: list[Params]) -> Params:
+    """Stack parameter sets along a leading batch axis, for `jax.vmap(simulate)`."""
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x, jnp.float64) for x in xs]), *sets)

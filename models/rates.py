@@ -46,8 +46,8 @@ def Tg_rate(T_g: ArrayLike, rho: ArrayLike, v: Array, p: Params, terms: Terms) -
     """Rate of the granular temperature from the balance of `s_g` (n7, n8, n13, n4c).
 
     Uniform n7: `d_t s_g + s_g v_ll = eta1 v_s^2 + zeta1 v_ll^2 - gamma0 T_g - gamma1 T_g^2`;
-    with `s_g = rho b T_g` this is
-    `rho b d_t T_g = rho^2 b'(rho) v_ll T_g + eta1 v_s^2 + zeta1 v_ll^2 - gamma0 T_g - gamma1 T_g^2`.
+    with `s_g = rho b T_g` this is `rho b d_t T_g = rho^2 b'(rho) v_ll T_g + eta1 v_s^2
+    + zeta1 v_ll^2 - gamma0 T_g - gamma1 T_g^2`.
     """
     a = effective_a(p, terms)
     rb = energy.rho_b(rho, p, a)

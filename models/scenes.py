@@ -87,6 +87,7 @@ class Scene(eqx.Module):
     terms: Terms = eqx.field(static=True)
     unknown: tuple[bool, bool] = eqx.field(static=True)
     n: int = eqx.field(static=True)
+    strain_step: float = eqx.field(static=True)  # largest prescribed strain per output interval
     v_prescribed: Array  # (radial, axial) velocity gradient [1/s], GSH signs
     program: Program
     p0: Array  # initial isotropic stress [Pa]
@@ -192,6 +193,7 @@ def make_scene(
         time_scale = t_end
     return Scene(
         kind=kind, terms=terms, unknown=unknown, n=int(n),
+        strain_step=float(max(abs(x) for x in v) * t_end / (n - 1)),
         v_prescribed=jnp.array(v, dtype=jnp.float64), program=program,
         p0=_f(p0), e0=_f(e0), rho_s=_f(rho_s), Tg0=_f(Tg0), t_end=_f(t_end),
         drift_time=_f(time_scale / 10.0),

@@ -18,21 +18,27 @@ from .io import UserError
 def _solver_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--solver", default=None,
                     help="rk4 | tsit5 | kvaerno5 | kvaerno5-fixed (default: the scene's)")
-    ap.add_argument("--rtol", type=float, default=1e-6, help="relative tolerance (adaptive)")
+    ap.add_argument("--rtol", type=float, default=None,
+                    help="relative tolerance of adaptive solvers (default 1e-6; atol = rtol/1000)")
     ap.add_argument("--substeps", type=int, default=None,
-                    help="steps per output interval (fixed-step solvers; default 1)")
+                    help="steps per output interval of fixed-step solvers "
+                         "(default: steps of at most 1e-3 strain)")
 
 
 def _solver(args, scene):
     import models
 
-    if args.solver is None and args.substeps is None:
-        return models.default_solver(scene) if args.rtol == 1e-6 else replace(
-            models.default_solver(scene), rtol=args.rtol, atol=args.rtol * 1e-3)
-    name = args.solver or models.default_solver(scene).name
+    cfg = models.default_solver(scene)
+    auto_substeps = models.default_solver(scene.with_terms(replace(scene.terms, Tg="stationary")))
+    changes = {}
+    if args.solver is not None:
+        changes.update(name=args.solver, substeps=auto_substeps.substeps)
+    if args.rtol is not None:
+        changes.update(rtol=args.rtol, atol=args.rtol * 1e-3)
+    if args.substeps is not None:
+        changes.update(substeps=args.substeps)
     try:
-        cfg = models.SolverConfig(name=name, rtol=args.rtol, atol=args.rtol * 1e-3,
-                                  substeps=args.substeps or 1)
+        cfg = replace(cfg, **changes)
         models.integrate.check_solver(scene, cfg)
     except ValueError as exc:
         raise UserError(f"--solver: {exc}") from None

@@ -1,0 +1,110 @@
+"""`gsh simulate`: the file contract of DESIGN.md section 7 and every error path."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = {"kind": "drained_triaxial", "p0_kpa": 100.0, "e0": 0.8, "rho_s": 2650.0,
+         "axial_rate": 1e-5, "eps_a_max": 0.05, "n": 11}
+
+
+def write(tmp_path, name, obj):
+    path = tmp_path / name
+    path.write_text(obj if isinstance(obj, str) else json.dumps(obj))
+    return str(path)
+
+
+def run(tmp_path, capsys, scene=SCENE, params=None, extra=()):
+    s = write(tmp_path, "scene.json", scene)
+    p = write(tmp_path, "params.json", params if params is not None else {})
+    out = tmp_path / "out.csv"
+    rc = main(["simulate", "--scene", s, "--params", p, "--out", str(out), *extra])
+    return rc, out, capsys.readouterr()
+
+
+def test_writes_the_contract_columns(tmp_path, capsys):
+    rc, out, cap = run(tmp_path, capsys)
+    assert rc == 0, cap.err
+    df = pd.read_csv(out)
+    assert list(df.columns[:5]) == ["eps_a", "eps_v", "q_kpa", "p_kpa", "e"]
+    assert len(df) == 11
+    np.testing.assert_allclose(df.eps_a, np.linspace(0, 0.05, 11), atol=1e-12)
+    assert df.q_kpa.iloc[0] == pytest.approx(0.0, abs=1e-6)
+    assert df.p_kpa.iloc[0] == pytest.approx(100.0, rel=1e-9)
+    np.testing.assert_allclose(df.e, 2650.0 * np.exp(-df.eps_v) / (2650.0 / 1.8) - 1, rtol=1e-9)
+    assert "drained_triaxial" in cap.out
+
+
+@pytest.mark.parametrize(("scene", "params", "needle"), [
+    ("{not json", {}, "malformed JSON"),
+    ({**SCENE, "colour": 1}, {}, "unknown key 'colour'"),
+    ({k: v for k, v in SCENE.items() if k != "e0"}, {}, "missing key 'e0'"),
+    ({**SCENE, "kind": "shear_box"}, {}, "key 'kind'"),
+    ({**SCENE, "e0": 1.5}, {}, "e0 = 1.5"),
+    ({**SCENE, "e0": "dense"}, {}, "key 'e0' must be float"),
+    ({**SCENE, "axial_rate": -1.0}, {}, "axial_rate"),
+    (SCENE, {"B0": -1.0}, "'B0'"),
+    (SCENE, {"Lambda": 3.0}, "unknown parameter 'Lambda'"),
+    (SCENE, {"rho_lp": 1700.0}, "rho_lp"),
+    (SCENE, {"alpha1": 0.5}, "alpha1"),
+    (SCENE, "[1, 2]", "JSON object"),
+])
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, scene, params, needle):
+    rc, out, cap = run(tmp_path, capsys, scene, params)
+    assert rc == 2
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("gsh: error:"), cap.err
+    assert needle in lines[0]
+    assert not out.exists()
+    assert not list(tmp_path.glob(".out.csv*"))
+
+
+def test_missing_file(tmp_path, capsys):
+    p = write(tmp_path, "params.json", {})
+    rc = main(["simulate", "--scene", str(tmp_path / "nope.json"), "--params", p,
+               "--out", str(tmp_path / "o.csv")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "file not found" in err and "nope.json" in err
+
+
+def test_solver_failure_exits_nonzero_without_output(tmp_path, capsys):
+    scene = {**SCENE, "kind": "undrained_triaxial", "eps_a_max": 0.2, "n": 51}
+    rc, out, cap = run(tmp_path, capsys, scene)
+    assert rc == 2 and "yield" in cap.err and "eps_a" in cap.err
+    assert not out.exists()
+    rc, out, cap = run(tmp_path, capsys, scene, extra=["--allow-partial"])
+    assert rc == 0
+    df = pd.read_csv(out)
+    assert 1 < len(df) < 51
+
+
+def test_refused_solver_is_a_user_error(tmp_path, capsys):
+    rc, out, cap = run(tmp_path, capsys, {**SCENE, "Tg": "dynamic"}, extra=["--solver", "rk4"])
+    assert rc == 2 and "explicit" in cap.err and not out.exists()
+
+
+def test_no_traceback_from_the_console_script(tmp_path):
+    s = write(tmp_path, "scene.json", {**SCENE, "e0": -3})
+    p = write(tmp_path, "params.json", {})
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "simulate", "--scene", s,
+                           "--params", p, "--out", str(tmp_path / "o.csv")],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
+
+
+def test_bundled_example_scenes_load():
+    from pipeline.io import load_params, load_scene
+
+    params, cap = load_params(ROOT / "data/params/example.json")
+    for path in sorted((ROOT / "data/scenes").glob("*.json")):
+        scene = load_scene(path, params, cap=cap)
+        assert scene.n >= 2
