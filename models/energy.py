@@ -46,6 +46,17 @@ def C_factor(Delta: Array, us2: Array, rho: ArrayLike, p: Params) -> Array:
     return 0.5 * (1.0 + jnp.tanh((Delta0 - Delta) / p.Delta1))
 
 
+def _w1_of_invariants(Delta: Array, us2: Array, rho: ArrayLike, p: Params, use_C: bool) -> Array:
+    """`w1 = B0 B1 C sqrt(Delta) (2 Delta^2/5 + u_s^2/xi)` (den2, den4, den5); 0 if `Delta <= 0`."""
+    pos = Delta > 0
+    D = jnp.where(pos, Delta, 1.0)
+    B = p.B0 * B1(rho, p)
+    if use_C:
+        B = B * C_factor(D, us2, rho, p)
+    w = B * jnp.sqrt(D) * (0.4 * D * D + us2 / p.xi)
+    return jnp.where(pos, w, 0.0)
+
+
 def w1(u: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
     """Elastic energy density `w1 = B sqrt(Delta) (2 Delta^2/5 + u_s^2/xi)` [Pa] (den2).
 
@@ -58,14 +69,7 @@ def w1(u: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
     The energy is set to 0 where `Delta <= 0` (grains out of contact); the integrator flags
     such states, and the double `where` keeps gradients finite there.
     """
-    Delta, us2 = invariants(u)
-    pos = Delta > 0
-    D = jnp.where(pos, Delta, 1.0)
-    B = p.B0 * B1(rho, p)
-    if use_C:
-        B = B * C_factor(D, us2, rho, p)
-    w = B * jnp.sqrt(D) * (0.4 * D * D + us2 / p.xi)
-    return jnp.where(pos, w, 0.0)
+    return _w1_of_invariants(*invariants(u), rho, p, use_C)
 
 
 def diag_tensor(u_diag: Array) -> Array:
@@ -74,8 +78,14 @@ def diag_tensor(u_diag: Array) -> Array:
 
 
 def w1_diag(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
-    """`w1` of a diagonal strain `diag(u_diag)`; principal axes are fixed in element tests."""
-    return w1(diag_tensor(u_diag), rho, p, use_C)
+    """`w1` of the diagonal strain `diag(u_diag)`: principal axes are fixed in element tests.
+
+    Same energy as `w1`, with the invariants taken from the principal values directly (fewer
+    operations in the integrator's inner loop; equality is tested).
+    """
+    tr = jnp.sum(u_diag)
+    dev = u_diag - tr / 3.0
+    return _w1_of_invariants(-tr, jnp.sum(dev * dev), rho, p, use_C)
 
 
 def elastic_stress(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:

@@ -69,7 +69,7 @@ class SolverConfig:
         return self.name.startswith("kvaerno")
 
 
-MAX_STRAIN_STEP = 1e-3  # rk4 step in strain: q within ~1e-6 of the reference (bench forward)
+MAX_STRAIN_STEP = 2e-3  # rk4 step in strain: q within ~2e-5 of a tight solution (bench forward)
 
 
 def default_solver(scene: Scene) -> SolverConfig:

@@ -114,3 +114,9 @@ def test_no_nan_in_tension(params):
     assert energy.w1_diag(u, 1500.0, params) == 0.0
     g = jax.grad(energy.w1_diag)(u, 1500.0, params)
     assert np.all(np.isfinite(g))
+
+
+def test_principal_energy_equals_tensor_energy(params):
+    u = jnp.array([-4e-4, -4e-4, -9e-4])
+    np.testing.assert_allclose(energy.w1_diag(u, 1500.0, params),
+                               energy.w1(jnp.diag(u), 1500.0, params), rtol=1e-14)

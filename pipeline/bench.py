@@ -1,0 +1,145 @@
+"""`gsh bench forward`: speed of the integrator, measured in one run on one machine.
+
+Prints compile time, time per curve after JIT, vmapped throughput, the gradient/forward
+time ratio and the ratio against SciPy's `solve_ivp` (LSODA and Radau) on the same
+equations, each with its `q` error against a tight-tolerance solution. Timings are
+medians of repeats in this process, pinned to one CPU core.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+
+import numpy as np
+
+
+def _median_time(f, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _scipy_curve(method, rtol, p, scene):
+    """The same equations (the package's vector field, compiled) integrated by SciPy."""
+    import jax
+    import jax.numpy as jnp
+    from scipy.integrate import solve_ivp
+
+    from models import integrate as I
+    from models.rates import static_stress
+    from models.scenes import expand
+
+    solver = I.SolverConfig("tsit5")
+    rhs = jax.jit(lambda t, y: I._rates(t, y, p, scene, solver)[0])
+    D0 = float(I.initial_Delta(p, scene))
+    y0 = np.array([-D0 / 3, -D0 / 3, float(scene.rho0), 0.0, 0.0])
+    scale = np.array([D0, D0, float(scene.rho0), 0.2, 0.2])
+    ts = np.asarray(scene.times)
+    rhs(0.0, jnp.asarray(y0)).block_until_ready()
+
+    def f(t, z):
+        return np.asarray(rhs(t, jnp.asarray(z * scale))) / scale
+
+    def run():
+        return solve_ivp(f, (0.0, float(scene.t_end)), y0 / scale, method=method, t_eval=ts,
+                         rtol=rtol, atol=rtol * 1e-3)
+
+    sol = run()
+    ys = sol.y.T * scale
+
+    @jax.jit
+    def q_of(ys):
+        def one(y):
+            s = static_stress(expand(y[0:2]), y[2], 0.0, p, scene.terms)
+            return s[2] - s[0]
+
+        return jax.vmap(one)(ys)
+
+    return run, np.asarray(q_of(jnp.asarray(ys))), sol.nfev
+
+
+def run(args) -> int:
+    try:
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+        pinned = "pinned to one core"
+    except (AttributeError, OSError):
+        pinned = "not pinned (no sched_setaffinity)"
+    import jax
+    import jax.numpy as jnp
+
+    import models
+    from models.params import stack_params
+
+    if args.which != "forward":
+        raise ValueError(args.which)
+    reps = args.repeats
+    p = models.default_params()
+    scene = models.make_scene("drained_triaxial", 100.0, 0.8, axial_rate=1e-5, eps_a_max=0.2,
+                              n=200)
+    solver = models.default_solver(scene)
+    print(f"gsh bench forward: drained triaxial, 200 points to 20 % strain, default terms "
+          f"({scene.terms.label()}), solver {solver.name} x{solver.substeps}; {pinned}; "
+          f"median of {reps} repeats")
+
+    sim = jax.jit(lambda p: models.simulate(p, scene, solver))
+    t0 = time.perf_counter()
+    res = sim(p)
+    res.q.block_until_ready()
+    compile_s = time.perf_counter() - t0
+    t_fwd = _median_time(lambda: sim(p).q.block_until_ready(), reps)
+
+    ref = models.simulate(p, scene, models.SolverConfig("tsit5", rtol=1e-12, atol=1e-15))
+    qmax = float(jnp.max(jnp.abs(ref.q)))
+    err = float(jnp.max(jnp.abs(res.q - ref.q))) / qmax
+
+    B = args.batch
+    rng = np.random.default_rng(0)
+    sets = [p._replace(B0=p.B0 * f1, lambda_=p.lambda_ * f2)
+            for f1, f2 in rng.uniform(0.8, 1.25, size=(B, 2))]
+    batch = stack_params(sets)
+    simb = jax.jit(jax.vmap(lambda p: models.simulate(p, scene, solver)))
+    simb(batch).q.block_until_ready()
+    t_batch = _median_time(lambda: simb(batch).q.block_until_ready(), max(3, reps // 5))
+
+    def loss(p):
+        r = models.simulate(p, scene, solver)
+        return jnp.sum((r.q / 1e5) ** 2) + jnp.sum((100 * r.eps_v) ** 2)
+
+    f_loss = jax.jit(loss)
+    g_loss = jax.jit(jax.grad(loss))
+    f_loss(p).block_until_ready()
+    jax.block_until_ready(g_loss(p))
+    t_loss = _median_time(lambda: f_loss(p).block_until_ready(), reps)
+    t_grad = _median_time(lambda: jax.block_until_ready(g_loss(p)), reps)
+
+    print(f"  compile (first call)          {compile_s:8.2f} s")
+    print(f"  forward, one curve            {t_fwd * 1e3:8.3f} ms   (target <= 1 ms); "
+          f"q error {err:.1e}")
+    print(f"  vmapped batch of {B}          {t_batch * 1e3:8.1f} ms   = {B / t_batch:,.0f} "
+          f"curves/s, {t_batch / B * 1e3:.3f} ms per curve")
+    print(f"  gradient / forward            {t_grad / t_loss:8.2f}      (target <= 5); "
+          f"grad {t_grad * 1e3:.3f} ms, loss {t_loss * 1e3:.3f} ms")
+
+    print("  SciPy solve_ivp on the same equations (compiled JAX right-hand side):")
+    best = None
+    for method in ("LSODA", "Radau"):
+        for rtol in (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9):
+            run_s, q, nfev = _scipy_curve(method, rtol, p, scene)
+            e = float(np.max(np.abs(q - np.asarray(ref.q)))) / qmax
+            if e <= err or rtol == 1e-9:
+                t = _median_time(run_s, max(3, reps // 5))
+                print(f"    {method:5s} rtol {rtol:.0e}: {t * 1e3:8.1f} ms, q error {e:.1e}, "
+                      f"{nfev} evaluations")
+                if best is None or t < best[1]:
+                    best = (method, t, e)
+                break
+    method, t_sp, e_sp = best
+    print(f"  speed-up vs SciPy ({method}, error {e_sp:.1e} vs {err:.1e}): "
+          f"one curve {t_sp / t_fwd:,.0f}x (target >= 10), "
+          f"per curve in the batch {t_sp / (t_batch / B):,.0f}x (target >= 100)")
+    return 0
