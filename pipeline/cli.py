@@ -82,6 +82,44 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+DEFAULT_JOB = Path(__file__).resolve().parents[1] / "data/jobs/synthetic-drained/job.toml"
+
+
+def cmd_infer(args) -> int:
+    from .infer import run_job
+    from .job import load_job
+
+    path = Path(args.job) if args.job else DEFAULT_JOB
+    if args.job is None:
+        print(f"gsh infer: no job given, running the bundled default {path}")
+    job = load_job(path, output=args.output)
+    if args.quick:
+        job.sampler.update(warmup=min(job.warmup, 100), samples=min(job.samples, 100))
+    t0 = time.perf_counter()
+    out = run_job(job, progress=not args.quiet)
+    import json
+
+    diag = json.loads((out / "diagnostics.json").read_text())
+    fitted = json.loads((out / "params_fitted.json").read_text())
+    print(f"[{job.name}] verdict {diag['verdict'].upper()}"
+          + (f" ({'; '.join(diag['failed'])})" if diag["failed"] else "")
+          + f" in {time.perf_counter() - t0:.0f} s; wrote {out}/")
+    for n, v in fitted["parameters"].items():
+        flag = "" if v["constrained_by_data"] else "  (prior-dominated)"
+        print(f"  {n:8s} median {v['median']:.4g}  94% HDI [{v['hdi94'][0]:.4g}, "
+              f"{v['hdi94'][1]:.4g}] {v['unit']}{flag}")
+    return 0
+
+
+def cmd_synth(args) -> int:
+    from .synth import make_synthetic
+
+    out = make_synthetic(args.params, args.scene, args.out, args.noise_q_kpa, args.noise_v,
+                         args.seed, tuple(args.free.split(",")), args.model)
+    print(f"wrote {len(args.scene)} synthetic curves, truth.json and job.toml to {out}/")
+    return 0
+
+
 def cmd_bench(args) -> int:
     from . import bench
 
@@ -105,6 +143,26 @@ def build_parser() -> argparse.ArgumentParser:
                     help="on failure, write the valid part of the curve instead of nothing")
     _solver_args(sp)
     sp.set_defaults(func=cmd_simulate)
+
+    ip = sub.add_parser("infer", help="Bayesian calibration of a job file (NUTS)")
+    ip.add_argument("job", nargs="?", default=None,
+                    help="job TOML (default: the bundled synthetic drained job)")
+    ip.add_argument("--output", default=None, help="output folder (default: the job's)")
+    ip.add_argument("--quick", action="store_true", help="at most 100 warmup + 100 draws")
+    ip.add_argument("--quiet", action="store_true", help="no progress output")
+    ip.set_defaults(func=cmd_infer)
+
+    yp = sub.add_parser("synth", help="synthetic curves with noise from a parameter file")
+    yp.add_argument("--params", required=True)
+    yp.add_argument("--scene", required=True, nargs="+", help="one or more scene JSON files")
+    yp.add_argument("--out", required=True, help="output folder")
+    yp.add_argument("--noise-q-kpa", type=float, default=3.0)
+    yp.add_argument("--noise-v", type=float, default=5e-4)
+    yp.add_argument("--seed", type=int, default=0)
+    yp.add_argument("--free", default="B0,alpha,lambda,lambda1",
+                    help="comma-separated free parameters of the written job")
+    yp.add_argument("--model", default="seed", choices=["seed", "alpha1"])
+    yp.set_defaults(func=cmd_synth)
 
     bp = sub.add_parser("bench", help="benchmarks (print measured figures)")
     bp.add_argument("which", choices=["forward"], help="forward: speed of the integrator")

@@ -1,0 +1,218 @@
+"""`gsh infer JOB.toml`: MAP initialisation (optax), NUTS (NumPyro), ArviZ outputs.
+
+The output folder is built under `<output>.partial` and renamed when complete; an
+interrupted run resumes from the checkpoint kept there (after warmup and after each
+chunk of draws).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import pickle
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .data import load_curve_csv, resample
+from .io import UserError, atomic_write
+from .job import Job
+
+RHAT_MAX = 1.01
+ESS_MIN = 400
+
+
+@dataclass
+class Problem:
+    """A job turned into arrays: scenes, data on the scene grids, the model spec."""
+
+    job: Job
+    base: object
+    scenes: list
+    data: list[dict]
+    curves: list
+    spec: object
+
+
+def build_problem(job: Job) -> Problem:
+    import models
+    from models.likelihood import ModelSpec, Prior, to_coordinate
+    from models.params import ParamError, make_params
+    from models.scenes import check_initial_state
+    from models.terms import Terms
+
+    if job.model == "seed" and job.fixed.get("alpha1", 0.0) != 0.0:
+        raise UserError(f"{job.path}: 'alpha1' is used only by the model 'alpha1'")
+    if job.model == "seed" and "alpha1" in job.free:
+        raise UserError(f"{job.path}: 'alpha1' cannot be free with model 'seed'")
+    try:
+        base = make_params(job.fixed)
+    except ParamError as exc:
+        raise UserError(f"{job.path}: params.fixed: {exc}") from None
+    values = base.to_dict()
+    for name, pr in job.priors.items():
+        if "loc" in pr:
+            values[name] = float(pr["loc"])
+    try:
+        base = make_params({k: v for k, v in values.items()
+                            if k in job.fixed or k in job.free or k in job.priors})
+    except ParamError as exc:
+        raise UserError(f"{job.path}: params.priors: {exc}") from None
+    values = base.to_dict()
+    priors = {n: Prior(to_coordinate(n, values[n], job.free, values),
+                       float(job.priors.get(n, {}).get("scale", 1.0))) for n in job.free}
+    spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise)
+    terms = Terms(Tg="stationary", P_T=False, viscous=False, model=job.model)
+    scenes, data, curves = [], [], []
+    for t in job.tests:
+        df = load_curve_csv(t.file, t.strain)
+        curves.append(df)
+        r = resample(df, job.points)
+        scene = models.make_scene(t.kind, t.p0_kpa, t.e0, rho_s=t.rho_s,
+                                  axial_rate=t.axial_rate, eps_a_max=float(abs(r.eps_a.iloc[-1])),
+                                  n=job.points, direction=t.direction, terms=terms)
+        try:
+            check_initial_state(base, scene)
+        except ValueError as exc:
+            raise UserError(f"{job.path}: test '{t.name}': {exc}") from None
+        scenes.append(scene)
+        data.append({"q_kpa": r.q_kpa.to_numpy(), "eps_v": r.eps_v.to_numpy(),
+                     "eps_a": r.eps_a.to_numpy()})
+    return Problem(job, base, scenes, data, curves, spec)
+
+
+def _map_init(prob: Problem, key, steps: int):
+    """Maximum a posteriori point by Adam on the potential in unconstrained space."""
+    import jax
+    import optax
+    from numpyro.infer import init_to_median
+    from numpyro.infer.util import initialize_model
+
+    from models.likelihood import gsh_model
+
+    obs = [{k: v for k, v in d.items() if k != "eps_a"} for d in prob.data]
+    info = initialize_model(key, gsh_model, model_args=(prob.spec, prob.base, prob.scenes),
+                            model_kwargs={"data": obs}, init_strategy=init_to_median())
+    potential = info.potential_fn
+    x = info.param_info.z
+    opt = optax.adam(0.05)
+    state = opt.init(x)
+
+    @jax.jit
+    def step(x, state):
+        v, g = jax.value_and_grad(potential)(x)
+        upd, state = opt.update(g, state)
+        return optax.apply_updates(x, upd), state, v
+
+    best = (np.inf, x)
+    for _ in range(steps):
+        x, state, v = step(x, state)
+        if np.isfinite(float(v)) and float(v) < best[0]:
+            best = (float(v), x)
+    constrained = info.postprocess_fn(best[1])
+    return {k: v for k, v in constrained.items() if k.startswith(("z_", "sigma_"))}, best[0]
+
+
+def _job_hash(job: Job) -> str:
+    h = hashlib.sha256(job.path.read_bytes())
+    for t in job.tests:
+        h.update(Path(t.file).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def run_job(job: Job, progress: bool = True) -> Path:
+    """Run a calibration job; returns its output folder."""
+    import jax
+    from numpyro.infer import MCMC, NUTS, init_to_value
+
+    from models.likelihood import gsh_model
+
+    prob = build_problem(job)
+    out = Path(job.output)
+    partial = out.with_name(out.name + ".partial")
+    partial.mkdir(parents=True, exist_ok=True)
+    ckpt_path = partial / "checkpoint.pkl"
+    jhash = _job_hash(job)
+    ckpt = None
+    if ckpt_path.exists():
+        ckpt = pickle.loads(ckpt_path.read_bytes())
+        if ckpt.get("hash") != jhash:
+            ckpt = None
+    t0 = time.perf_counter()
+    key = jax.random.PRNGKey(job.seed)
+    k_map, k_mcmc, k_pp = jax.random.split(key, 3)
+    obs = [{k: v for k, v in d.items() if k != "eps_a"} for d in prob.data]
+    map_steps = int(job.sampler.get("map_steps", 300))
+    if ckpt is None:
+        if progress:
+            print(f"[{job.name}] MAP initialisation ({map_steps} Adam steps)", flush=True)
+        init, map_pot = _map_init(prob, k_map, map_steps)
+        ckpt = {"hash": jhash, "init": jax.device_get(init), "map_potential": map_pot,
+                "state": None, "samples": [], "extra": [], "drawn": 0, "elapsed": 0.0}
+    kernel = NUTS(gsh_model, init_strategy=init_to_value(values=ckpt["init"]),
+                  target_accept_prob=float(job.sampler.get("target_accept", 0.8)),
+                  max_tree_depth=int(job.sampler.get("max_tree_depth", 8)))
+    chunk = int(job.sampler.get("chunk", max(50, job.samples // 4)))
+    margs = (prob.spec, prob.base, prob.scenes)
+    fields = ("diverging", "energy", "num_steps")
+    # one MCMC object: its compiled sampler is reused for every chunk
+    mcmc = MCMC(kernel, num_warmup=job.warmup, num_samples=chunk, num_chains=job.chains,
+                chain_method="vectorized", progress_bar=progress)
+    if ckpt["state"] is None:
+        if progress:
+            print(f"[{job.name}] NUTS warmup: {job.chains} chains x {job.warmup}", flush=True)
+        mcmc.warmup(k_mcmc, *margs, data=obs, extra_fields=fields)
+        ckpt["state"] = jax.device_get(mcmc.post_warmup_state)
+        ckpt["elapsed"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        ckpt_path.write_bytes(pickle.dumps(ckpt))
+    while ckpt["drawn"] < job.samples:
+        if job.samples - ckpt["drawn"] < chunk:
+            mcmc.num_samples = job.samples - ckpt["drawn"]
+        mcmc.post_warmup_state = ckpt["state"]
+        if progress:
+            print(f"[{job.name}] NUTS draws {ckpt['drawn'] + 1}-{ckpt['drawn'] + mcmc.num_samples}"
+                  f" of {job.samples}", flush=True)
+        mcmc.run(ckpt["state"].rng_key, *margs, data=obs, extra_fields=fields)
+        ckpt["samples"].append(jax.device_get(mcmc.get_samples(group_by_chain=True)))
+        ckpt["extra"].append(jax.device_get(mcmc.get_extra_fields(group_by_chain=True)))
+        ckpt["state"] = jax.device_get(mcmc.last_state)
+        ckpt["drawn"] += mcmc.num_samples
+        ckpt["elapsed"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        ckpt_path.write_bytes(pickle.dumps(ckpt))
+    sampling_s = ckpt["elapsed"]
+    samples = {k: np.concatenate([s[k] for s in ckpt["samples"]], axis=1)
+               for k in ckpt["samples"][0]}
+    extra = {k: np.concatenate([s[k] for s in ckpt["extra"]], axis=1)
+             for k in ckpt["extra"][0]}
+    from .report import write_outputs
+
+    write_outputs(prob, samples, extra, partial, sampling_s, k_pp)
+    ckpt_path.unlink()
+    if out.exists():
+        shutil.rmtree(out)
+    partial.rename(out)
+    return out
+
+
+def verdict(rhat_max: float, ess_bulk_min: float, divergences: int, n_failed: int) -> dict:
+    """Pass when max r-hat <= 1.01, min bulk ESS >= 400 and no divergences."""
+    failed = []
+    if not rhat_max <= RHAT_MAX:
+        failed.append(f"max r_hat {rhat_max:.3f} > {RHAT_MAX}")
+    if not ess_bulk_min >= ESS_MIN:
+        failed.append(f"min ess_bulk {ess_bulk_min:.0f} < {ESS_MIN}")
+    if divergences > 0:
+        failed.append(f"{divergences} divergent transitions")
+    return {"verdict": "pass" if not failed else "fail", "failed": failed,
+            "rhat_max": rhat_max, "ess_bulk_min": ess_bulk_min, "divergences": divergences,
+            "failed_solves_in_draws": n_failed,
+            "thresholds": {"rhat_max": RHAT_MAX, "ess_bulk_min": ESS_MIN, "divergences": 0}}
+
+
+def write_json(path: Path, obj) -> None:
+    atomic_write(path, lambda tmp: tmp.write_text(json.dumps(obj, indent=2, default=float)))

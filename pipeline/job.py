@@ -1,0 +1,165 @@
+"""Calibration job files (`gsh infer JOB.toml`): parsing and validation.
+
+Every problem raises `UserError` naming the job file and the key.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from models.params import REGISTRY
+from models.scenes import KINDS
+from models.variants import VARIANTS
+
+from .io import UserError
+
+JOB_KEYS = {"name", "model", "output", "points", "noise", "description"}
+TEST_KEYS = {"file", "kind", "p0_kpa", "e0", "rho_s", "axial_rate", "strain", "direction",
+             "name"}
+PARAM_KEYS = {"free", "fixed", "priors"}
+SAMPLER_KEYS = {"chains", "warmup", "samples", "seed", "map_steps", "target_accept",
+                "max_tree_depth", "chunk"}
+
+
+@dataclass
+class TestSpec:
+    file: Path
+    kind: str
+    p0_kpa: float
+    e0: float
+    rho_s: float = 2650.0
+    axial_rate: float = 1e-5
+    strain: str = "natural"
+    direction: str = "compression"
+    name: str = ""
+
+
+@dataclass
+class Job:
+    path: Path
+    name: str
+    model: str
+    output: Path
+    tests: list[TestSpec]
+    free: list[str]
+    fixed: dict[str, float]
+    priors: dict[str, dict[str, float]]
+    points: int = 41
+    noise: str = "gaussian"
+    sampler: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def chains(self) -> int:
+        return int(self.sampler.get("chains", 2))
+
+    @property
+    def warmup(self) -> int:
+        return int(self.sampler.get("warmup", 500))
+
+    @property
+    def samples(self) -> int:
+        return int(self.sampler.get("samples", 500))
+
+    @property
+    def seed(self) -> int:
+        return int(self.sampler.get("seed", 0))
+
+
+def _check_keys(where: str, table: dict, allowed: set[str], path: Path) -> None:
+    if not isinstance(table, dict):
+        raise UserError(f"{path}: [{where}] must be a table")
+    bad = sorted(set(table) - allowed)
+    if bad:
+        raise UserError(f"{path}: unknown key '{where}.{bad[0]}' "
+                        f"(known: {', '.join(sorted(allowed))})")
+
+
+def _num(path: Path, key: str, value: Any, positive: bool = True) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise UserError(f"{path}: key '{key}' must be a number, got {value!r}")
+    if positive and not value > 0:
+        raise UserError(f"{path}: key '{key}' must be positive, got {value}")
+    return float(value)
+
+
+def load_job(path: str | Path, output: str | Path | None = None) -> Job:
+    """Parse and check a job file; relative data paths are taken from the job's folder."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: file not found")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{path}: malformed TOML ({exc})") from None
+    _check_keys("top level", doc, {"job", "tests", "params", "sampler"}, path)
+    for key in ("job", "tests", "params"):
+        if key not in doc:
+            raise UserError(f"{path}: missing [{key}]" if key != "tests"
+                            else f"{path}: missing [[tests]]")
+    j = doc["job"]
+    _check_keys("job", j, JOB_KEYS, path)
+    model = j.get("model", "seed")
+    if model not in VARIANTS:
+        raise UserError(f"{path}: key 'job.model' = {model!r} is not one of "
+                        f"{', '.join(VARIANTS)}")
+    noise = j.get("noise", "gaussian")
+    if noise not in ("gaussian", "student"):
+        raise UserError(f"{path}: key 'job.noise' must be 'gaussian' or 'student'")
+    points = j.get("points", 41)
+    if not isinstance(points, int) or points < 5:
+        raise UserError(f"{path}: key 'job.points' must be an integer >= 5")
+    base = path.parent
+    tests = []
+    if not isinstance(doc["tests"], list) or not doc["tests"]:
+        raise UserError(f"{path}: [[tests]] must list at least one test")
+    for i, t in enumerate(doc["tests"]):
+        where = f"tests[{i}]"
+        _check_keys(where, t, TEST_KEYS, path)
+        for key in ("file", "kind", "p0_kpa", "e0"):
+            if key not in t:
+                raise UserError(f"{path}: missing key '{where}.{key}'")
+        if t["kind"] not in KINDS or t["kind"] == "cyclic_triaxial":
+            raise UserError(f"{path}: key '{where}.kind' = {t['kind']!r} is not a monotonic "
+                            f"scene ({', '.join(k for k in KINDS if k != 'cyclic_triaxial')})")
+        if t.get("strain", "natural") not in ("natural", "engineering"):
+            raise UserError(f"{path}: key '{where}.strain' must be 'natural' or 'engineering'")
+        f = Path(t["file"])
+        tests.append(TestSpec(
+            file=f if f.is_absolute() else base / f, kind=t["kind"],
+            p0_kpa=_num(path, f"{where}.p0_kpa", t["p0_kpa"]),
+            e0=_num(path, f"{where}.e0", t["e0"]),
+            rho_s=_num(path, f"{where}.rho_s", t.get("rho_s", 2650.0)),
+            axial_rate=_num(path, f"{where}.axial_rate", t.get("axial_rate", 1e-5)),
+            strain=t.get("strain", "natural"), direction=t.get("direction", "compression"),
+            name=t.get("name", f.stem)))
+    prm = doc["params"]
+    _check_keys("params", prm, PARAM_KEYS, path)
+    free = prm.get("free", [])
+    if not isinstance(free, list) or not free or not all(isinstance(x, str) for x in free):
+        raise UserError(f"{path}: key 'params.free' must be a non-empty list of names")
+    for name in free:
+        if name not in REGISTRY:
+            raise UserError(f"{path}: key 'params.free' names unknown parameter '{name}'")
+    fixed = prm.get("fixed", {})
+    _check_keys("params.fixed", fixed, set(REGISTRY), path)
+    both = sorted(set(free) & set(fixed))
+    if both:
+        raise UserError(f"{path}: parameter '{both[0]}' is both free and fixed")
+    priors = prm.get("priors", {})
+    _check_keys("params.priors", priors, set(free), path)
+    for name, pr in priors.items():
+        _check_keys(f"params.priors.{name}", pr, {"loc", "scale"}, path)
+        if "scale" in pr:
+            _num(path, f"params.priors.{name}.scale", pr["scale"])
+    sampler = doc.get("sampler", {})
+    _check_keys("sampler", sampler, SAMPLER_KEYS, path)
+    for key in ("chains", "warmup", "samples"):
+        if key in sampler and (not isinstance(sampler[key], int) or sampler[key] < 1):
+            raise UserError(f"{path}: key 'sampler.{key}' must be a positive integer")
+    out = Path(output) if output else Path(j.get("output", f"runs/{j.get('name', path.stem)}"))
+    return Job(path=path, name=j.get("name", path.stem), model=model, output=out,
+               tests=tests, free=list(free), fixed={k: float(v) for k, v in fixed.items()},
+               priors=priors, points=points, noise=noise, sampler=sampler)

@@ -1,0 +1,237 @@
+"""Outputs of a calibration: posterior.nc, summary.csv, params_fitted.json,
+diagnostics.json, figures and a self-contained report.html. Compute, then format."""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import html
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .io import atomic_write
+
+
+def _flat(x: np.ndarray) -> np.ndarray:
+    return x.reshape((-1, *x.shape[2:]))
+
+
+def build_datatree(prob, samples: dict, extra: dict, key):
+    """ArviZ DataTree with posterior, sample_stats, log_likelihood, observed and predictive."""
+    import arviz as az
+    import jax
+    from numpyro.infer import Predictive, log_likelihood
+
+    from models.likelihood import gsh_model
+
+    C, D = samples["sigma_q"].shape[:2]
+    obs = [{k: v for k, v in d.items() if k != "eps_a"} for d in prob.data]
+    margs = (prob.spec, prob.base, prob.scenes)
+    latent = {k: _flat(v) for k, v in samples.items() if k.startswith(("z_", "sigma_"))}
+    ll = log_likelihood(gsh_model, latent, *margs, data=obs)
+    pp = Predictive(gsh_model, posterior_samples=latent)(key, *margs, data=None)
+    shape = lambda v: np.asarray(v).reshape((C, D, *np.asarray(v).shape[1:]))  # noqa: E731
+    names = list(prob.spec.free)
+    posterior = {n: samples[n] for n in names}
+    posterior.update({k: samples[k] for k in ("sigma_q", "sigma_v")})
+    posterior.update({k: v for k, v in samples.items() if k.startswith("z_")})
+    dims, groups_pp, groups_obs, groups_ll = {}, {}, {}, {}
+    for i in range(len(prob.scenes)):
+        for ch in ("q", "eps_v"):
+            site = f"{ch}_{i}"
+            dims[site] = [f"point_{i}"]
+            groups_pp[site] = shape(pp[site])
+            groups_ll[site] = shape(ll[site])
+            groups_obs[site] = np.asarray(obs[i]["q_kpa" if ch == "q" else "eps_v"])
+    stats = {"diverging": extra["diverging"], "energy": extra["energy"],
+             "n_steps": extra["num_steps"], "failed_solves": samples["n_failed"]}
+    coords = {f"point_{i}": prob.data[i]["eps_a"] for i in range(len(prob.scenes))}
+    dt = az.from_dict({"posterior": posterior, "sample_stats": stats,
+                       "log_likelihood": groups_ll, "posterior_predictive": groups_pp,
+                       "observed_data": groups_obs}, dims=dims, coords=coords)
+    _ = jax  # predictive draws use the key given
+    return dt
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def summarize(prob, dt, sampling_s: float) -> tuple:
+    import arviz as az
+
+    from models.params import REGISTRY
+
+    from .infer import verdict
+
+    names = list(prob.spec.free)
+    summ = az.summary(dt, var_names=[*names, "sigma_q", "sigma_v"], ci_prob=0.94,
+                      ci_kind="hdi", round_to="none")
+    rhat = float(np.nanmax(summ["r_hat"].to_numpy(float)))
+    ess = float(np.nanmin(summ["ess_bulk"].to_numpy(float)))
+    div = int(np.sum(dt.sample_stats["diverging"].values))
+    n_failed = int(np.sum(dt.sample_stats["failed_solves"].values))
+    bfmi = np.atleast_1d(np.asarray(az.bfmi(dt)["energy"].values, float)).tolist()
+    diag = verdict(rhat, ess, div, n_failed)
+    diag["bfmi_per_chain"] = bfmi
+    if min(bfmi) < 0.3:
+        diag["warnings"] = [f"low BFMI {min(bfmi):.2f} (< 0.3)"]
+    diag["sampling_seconds"] = sampling_s
+    diag["draws"] = int(dt.posterior.sizes["draw"]) * int(dt.posterior.sizes["chain"])
+    fitted = {"parameters": {}, "noise": {}, "fixed": {}, "provenance": {}}
+    for n in names:
+        x = np.asarray(dt.posterior[n].values).ravel()
+        z = np.asarray(dt.posterior[f"z_{n}"].values).ravel()
+        lo, hi = summ.loc[n, "hdi94_lb"], summ.loc[n, "hdi94_ub"]
+        width_ratio = float(np.std(z) / prob.spec.priors[n].scale)
+        fitted["parameters"][n] = {
+            "median": float(np.median(x)), "mean": float(np.mean(x)), "sd": float(np.std(x)),
+            "hdi94": [float(lo), float(hi)], "unit": REGISTRY[n].unit,
+            "posterior_to_prior_width": width_ratio,
+            "constrained_by_data": bool(width_ratio < 0.5),
+        }
+    for n in ("sigma_q", "sigma_v"):
+        x = np.asarray(dt.posterior[n].values).ravel()
+        fitted["noise"][n] = {"median": float(np.median(x)),
+                              "unit": "kPa" if n == "sigma_q" else "-"}
+    fitted["fixed"] = {k: v for k, v in prob.base.to_dict().items() if k not in names}
+    job = prob.job
+    fitted["provenance"] = {
+        "job_file": str(job.path), "job_sha256": _sha(job.path), "model": job.model,
+        "package_version": __version__, "seed": job.seed,
+        "data": {str(t.file): _sha(t.file) for t in job.tests},
+        "verdict": diag["verdict"],
+    }
+    return summ, diag, fitted
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def figures(prob, dt) -> dict[str, str]:
+    """Trace, pair and posterior predictive figures as base64 PNGs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [*prob.spec.free, "sigma_q", "sigma_v"]
+    out = {}
+    fig, axes = plt.subplots(len(names), 2, figsize=(10, 1.8 * len(names)), squeeze=False,
+                             constrained_layout=True)
+    for i, n in enumerate(names):
+        x = np.asarray(dt.posterior[n].values)
+        for c in range(x.shape[0]):
+            axes[i, 0].plot(x[c], lw=0.5)
+            axes[i, 1].hist(x[c], bins=30, histtype="step")
+        axes[i, 0].set_ylabel(n)
+    axes[0, 0].set_title("trace per chain")
+    axes[0, 1].set_title("marginal per chain")
+    out["trace"] = _png(fig)
+    plt.close(fig)
+    k = len(prob.spec.free)
+    if k >= 2:
+        fig, axes = plt.subplots(k, k, figsize=(2.2 * k, 2.2 * k), squeeze=False,
+                                 constrained_layout=True)
+        for i, a in enumerate(prob.spec.free):
+            for j, b in enumerate(prob.spec.free):
+                ax = axes[i, j]
+                xa = np.asarray(dt.posterior[a].values).ravel()
+                xb = np.asarray(dt.posterior[b].values).ravel()
+                if i == j:
+                    ax.hist(xa, bins=30)
+                elif i > j:
+                    ax.plot(xb, xa, ".", ms=1, alpha=0.4)
+                else:
+                    ax.axis("off")
+                if i == k - 1:
+                    ax.set_xlabel(b)
+                if j == 0:
+                    ax.set_ylabel(a)
+        out["pair"] = _png(fig)
+        plt.close(fig)
+    T = len(prob.scenes)
+    fig, axes = plt.subplots(T, 2, figsize=(10, 3 * T), squeeze=False, constrained_layout=True)
+    for i in range(T):
+        ea = 100 * np.abs(prob.data[i]["eps_a"])
+        for j, (ch, col, scale, label) in enumerate(
+                (("q", "q_kpa", 1.0, "q [kPa]"), ("eps_v", "eps_v", 100.0, "eps_v [%]"))):
+            ax = axes[i, j]
+            pp = np.asarray(dt.posterior_predictive[f"{ch}_{i}"].values)
+            pp = pp.reshape(-1, pp.shape[-1]) * scale
+            lo, mid, hi = np.percentile(pp, [3, 50, 97], axis=0)
+            ax.fill_between(ea, lo, hi, alpha=0.3, label="94 % predictive")
+            ax.plot(ea, mid, label="predictive median")
+            raw = prob.curves[i]
+            ax.plot(100 * np.abs(raw.eps_a), raw[col] * scale, "k.", ms=2, label="data")
+            ax.set(xlabel="eps_a [%]", ylabel=label,
+                   title=f"{prob.job.tests[i].name} ({prob.job.tests[i].kind}, "
+                         f"p0 {prob.job.tests[i].p0_kpa:g} kPa, e0 {prob.job.tests[i].e0:g})")
+            if i == 0 and j == 0:
+                ax.legend(fontsize=7)
+    out["predictive"] = _png(fig)
+    plt.close(fig)
+    return out
+
+
+def write_outputs(prob, samples, extra, folder: Path, sampling_s: float, key) -> None:
+    from .infer import write_json
+
+    dt = build_datatree(prob, samples, extra, key)
+    summ, diag, fitted = summarize(prob, dt, sampling_s)
+    dt.to_netcdf(str(folder / "posterior.nc"))
+    table = summ.loc[list(prob.spec.free)]
+    atomic_write(folder / "summary.csv", lambda tmp: table.to_csv(tmp, index_label="parameter"))
+    write_json(folder / "params_fitted.json", fitted)
+    write_json(folder / "diagnostics.json", diag)
+    figs = figures(prob, dt)
+    atomic_write(folder / "report.html", lambda tmp: tmp.write_text(
+        render_html(prob, summ, diag, fitted, figs)))
+
+
+def render_html(prob, summ, diag, fitted, figs) -> str:
+    job = prob.job
+    ok = diag["verdict"] == "pass"
+    rows = "".join(
+        f"<tr><td>{html.escape(n)}</td><td>{v['median']:.4g}</td><td>{v['sd']:.3g}</td>"
+        f"<td>[{v['hdi94'][0]:.4g}, {v['hdi94'][1]:.4g}]</td><td>{html.escape(v['unit'])}</td>"
+        f"<td>{summ.loc[n, 'r_hat']:.3f}</td><td>{summ.loc[n, 'ess_bulk']:.0f}</td>"
+        f"<td>{'yes' if v['constrained_by_data'] else 'no (prior-dominated)'}</td></tr>"
+        for n, v in fitted["parameters"].items())
+    tests = "".join(
+        f"<li>{html.escape(t.name)}: {t.kind}, p0 = {t.p0_kpa:g} kPa, e0 = {t.e0:g}, "
+        f"strain {t.strain}, file <code>{html.escape(str(t.file))}</code></li>" for t in job.tests)
+    img = "".join(f"<h2>{k}</h2><img src='data:image/png;base64,{v}' style='max-width:100%'>"
+                  for k, v in figs.items())
+    fails = "".join(f"<li>{html.escape(f)}</li>" for f in diag["failed"]) or "<li>none</li>"
+    return f"""<!doctype html><html><head><meta charset="utf-8">
+<title>GSH calibration: {html.escape(job.name)}</title>
+<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}
+td,th{{padding:2px 8px;border-bottom:1px solid #ddd}}
+.pass{{color:#060}} .fail{{color:#a00}}</style>
+</head><body>
+<h1>GSH calibration: {html.escape(job.name)}</h1>
+<p>Model <b>{html.escape(job.model)}</b>; {len(job.tests)} test(s); {job.chains} chains x
+{job.samples} draws after {job.warmup} warmup; noise {html.escape(job.noise)};
+each curve resampled to {job.points} points. Sampling took {diag['sampling_seconds']:.0f} s.</p>
+<h2>Verdict: <span class="{'pass' if ok else 'fail'}">{diag['verdict'].upper()}</span></h2>
+<p>Pass needs max r-hat &le; 1.01, min bulk ESS &ge; 400 and no divergences. Measured: max r-hat
+{diag['rhat_max']:.3f}, min bulk ESS {diag['ess_bulk_min']:.0f}, {diag['divergences']}
+divergences, BFMI per chain {', '.join(f'{b:.2f}' for b in diag['bfmi_per_chain'])}.
+Failed checks:</p><ul>{fails}</ul>
+<h2>Fitted parameters (posterior median, sd, 94 % HDI)</h2>
+<table><tr><th>parameter</th><th>median</th><th>sd</th><th>94 % HDI</th><th>unit</th>
+<th>r-hat</th><th>ESS bulk</th><th>constrained by the data?</th></tr>{rows}</table>
+<p>"Constrained" means the posterior sd in the sampling coordinate is below half the
+prior's; otherwise the prior dominates and the value is not a finding of the data.
+Fixed parameters: <code>{html.escape(json.dumps(fitted['fixed']))}</code></p>
+<h2>Tests</h2><ul>{tests}</ul>
+{img}
+</body></html>"""
