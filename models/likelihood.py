@@ -10,7 +10,13 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `lambda1` with `lambda` free | `log(lambda1/lambda)` |
 | `zeta1` with `eta1` free | `log(zeta1/eta1)` |
 | `gamma1` with `eta1` free | `log(gamma1/eta1)` (so `Lambda` moves with `lambda` alone) |
+| `B0` with `alpha` free | `log K`, `K = B0 (1-alpha)^(5/2)` |
 | `alpha1` | `alpha1` itself |
+
+`K` is the only combination of `B0` and `alpha` that element tests see: `w1` is
+homogeneous of degree 5/2 in `u`, so scaling `1-alpha` by `c` and `B0` by `c^(-5/2)`
+leaves every curve unchanged (tests/test_facts.py). With both free, `1-alpha` is then
+prior-only, and the report says so.
 
 Each prior is Normal in its coordinate: `loc` at the registry default (or the job's
 value), `scale` 1 (a factor e) unless the job sets one. Each test has its own scene
@@ -22,7 +28,7 @@ value), `scale` 1 (a factor e) unless the job sets one. Each test has its own sc
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import jax
 import jax.numpy as jnp
@@ -30,7 +36,7 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
-from .integrate import SolverConfig, simulate
+from .integrate import default_solver, simulate
 from .params import REGISTRY, Params, field_of
 from .scenes import Scene
 from .status import Status
@@ -44,6 +50,8 @@ def coordinate(name: str, free: Sequence[str]) -> str:
         return "logit1m"
     if name == "alpha1":
         return "identity"
+    if name == "B0" and "alpha" in free:
+        return "K"
     if RATIO_OF.get(name) in free:
         return f"ratio:{RATIO_OF[name]}"
     return "log"
@@ -58,6 +66,8 @@ def to_coordinate(name: str, value: float, free: Sequence[str], values: dict) ->
         return float(value)
     if c.startswith("ratio:"):
         return float(np.log(value / values[c.split(":")[1]]))
+    if c == "K":
+        return float(np.log(value * (1 - values["alpha"]) ** 2.5))
     return float(np.log(value))
 
 
@@ -99,7 +109,8 @@ def default_priors(free: Sequence[str], values: dict[str, float],
 def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[str, jax.Array]:
     """Sampling coordinates -> canonical values (ratios resolved after their reference)."""
     out: dict[str, jax.Array] = {}
-    for name in sorted(spec.free, key=lambda n: coordinate(n, spec.free).startswith("ratio")):
+    dependent = lambda n: coordinate(n, spec.free).startswith(("ratio", "K"))  # noqa: E731
+    for name in sorted(spec.free, key=dependent):
         c = coordinate(name, spec.free)
         x = z[name]
         if c == "logit1m":
@@ -108,6 +119,8 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
             out[name] = x
         elif c.startswith("ratio:"):
             out[name] = out[c.split(":")[1]] * jnp.exp(x)
+        elif c == "K":
+            out[name] = jnp.exp(x) / (1.0 - out["alpha"]) ** 2.5
         else:
             out[name] = jnp.exp(x)
     return out
@@ -117,15 +130,34 @@ def with_values(base: Params, values: dict[str, jax.Array]) -> Params:
     return base._replace(**{field_of(k): v for k, v in values.items()})
 
 
+def stack_scenes(scenes: Sequence[Scene]) -> list[tuple[Scene, list[int]]]:
+    """Group scenes of equal structure (kind, `n`, terms) and stack each group.
+
+    A group is simulated by one `vmap`-ped, once-compiled `simulate`. The groups' static
+    strain steps are unified (their largest), so members share one solver configuration.
+    """
+    groups: dict[tuple, list[int]] = {}
+    for i, s in enumerate(scenes):
+        groups.setdefault((s.kind, s.terms, s.unknown, s.n), []).append(i)
+    out = []
+    for idx in groups.values():
+        step = max(scenes[i].strain_step for i in idx)
+        members = [replace(scenes[i], strain_step=step) for i in idx]
+        out.append((jax.tree.map(lambda *x: jnp.stack(x), *members), idx))
+    return out
+
+
 def gsh_model(
     spec: ModelSpec,
     base: Params,
-    scenes: Sequence[Scene],
-    solver: SolverConfig | None = None,
+    groups: Sequence[tuple[Scene, list[int]]],
     data: Sequence[dict[str, np.ndarray]] | None = None,
 ) -> None:
-    """NumPyro model. `data[i]` holds `q_kpa` and `eps_v` on scene i's output grid;
-    `data=None` draws predictive curves."""
+    """NumPyro model over the stacked scene groups of `stack_scenes`.
+
+    Sites `q_{g}` [kPa] and `eps_v_{g}` have shape (tests in group g, points); `data[g]`
+    holds the observations on the scenes' output grids, `data=None` draws predictions.
+    """
     z = {n: numpyro.sample(f"z_{n}", dist.Normal(spec.priors[n].loc, spec.priors[n].scale))
          for n in spec.free}
     values = constrain(spec, z, base)
@@ -134,25 +166,68 @@ def gsh_model(
     p = with_values(base, values)
     sigma_q = numpyro.sample("sigma_q", dist.HalfNormal(spec.sigma_q_kpa))
     sigma_v = numpyro.sample("sigma_v", dist.HalfNormal(spec.sigma_v))
-    n_failed = 0
-    for i, scene in enumerate(scenes):
-        res = simulate(p, scene, solver)
+    n_failed = jnp.zeros((), jnp.int32)
+    for g, (scene, _) in enumerate(groups):
+        solver = default_solver(scene)
+        res = jax.vmap(lambda s: simulate(p, s, solver))(scene)  # noqa: B023
         ok = res.status == Status.OK
-        n_failed = n_failed + (~ok).astype(jnp.int32)
-        numpyro.factor(f"failed_{i}", jnp.where(ok, 0.0, -jnp.inf))
-        valid = res.valid & ok
+        n_failed = n_failed + jnp.sum(~ok)
+        numpyro.factor(f"failed_{g}", jnp.where(jnp.all(ok), 0.0, -jnp.inf))
+        valid = res.valid & ok[:, None]
         q = jnp.where(valid, res.q / 1e3, 0.0)
         v = jnp.where(valid, res.eps_v, 0.0)
-        dq = _noise(spec, q, sigma_q)
-        dv = _noise(spec, v, sigma_v)
-        obs_q = None if data is None else data[i]["q_kpa"]
-        obs_v = None if data is None else data[i]["eps_v"]
-        numpyro.sample(f"q_{i}", dq.mask(valid), obs=obs_q)
-        numpyro.sample(f"eps_v_{i}", dv.mask(valid), obs=obs_v)
+        obs_q = None if data is None else data[g]["q_kpa"]
+        obs_v = None if data is None else data[g]["eps_v"]
+        numpyro.sample(f"q_{g}", _noise(spec, q, sigma_q).mask(valid), obs=obs_q)
+        numpyro.sample(f"eps_v_{g}", _noise(spec, v, sigma_v).mask(valid), obs=obs_v)
     numpyro.deterministic("n_failed", n_failed)
 
 
 def _noise(spec: ModelSpec, mean: jax.Array, sigma: jax.Array) -> dist.Distribution:
     if spec.noise == "student":
-        return dist.StudentT(spec.student_df, mean, sigma).to_event(1)
-    return dist.Normal(mean, sigma).to_event(1)
+        return dist.StudentT(spec.student_df, mean, sigma)
+    return dist.Normal(mean, sigma)
+
+
+def latent_names(spec: ModelSpec) -> tuple[str, ...]:
+    """Unconstrained coordinates sampled by NUTS: `z_<name>` and the log noise scales."""
+    return (*(f"z_{n}" for n in spec.free), "log_sigma_q", "log_sigma_v")
+
+
+def model_values(latent: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """Latent coordinates -> the model's sample sites (noise scales exponentiated)."""
+    out = {k: v for k, v in latent.items() if k.startswith("z_")}
+    out["sigma_q"] = jnp.exp(latent["log_sigma_q"])
+    out["sigma_v"] = jnp.exp(latent["log_sigma_v"])
+    return out
+
+
+def make_potential(spec: ModelSpec, base: Params, groups, data):
+    """`-log p(latent | data)` in unconstrained coordinates (with the log-scale Jacobian)."""
+    from numpyro.infer.util import log_density
+
+    def potential(latent: dict[str, jax.Array]) -> jax.Array:
+        lp, _ = log_density(gsh_model, (spec, base, groups), {"data": data},
+                            model_values(latent))
+        lp = lp + latent["log_sigma_q"] + latent["log_sigma_v"]
+        return jnp.where(jnp.isfinite(lp), -lp, jnp.inf)
+
+    return potential
+
+
+def curves(spec: ModelSpec, base: Params, groups, latent: dict[str, jax.Array]):
+    """Per group: simulated `q` [kPa], `eps_v` and validity at one latent point."""
+    p = with_values(base, constrain(spec, {n: latent[f"z_{n}"] for n in spec.free}, base))
+    out = []
+    for scene, _ in groups:
+        solver = default_solver(scene)
+        res = jax.vmap(lambda s: simulate(p, s, solver))(scene)  # noqa: B023
+        valid = res.valid & (res.status == Status.OK)[:, None]
+        out.append((jnp.where(valid, res.q / 1e3, 0.0), jnp.where(valid, res.eps_v, 0.0),
+                    valid))
+    return out
+
+
+def pointwise_loglik(spec: ModelSpec, mean, sigma, obs):
+    """Log-likelihood of each observed point under the noise model."""
+    return _noise(spec, mean, sigma).log_prob(obs)

@@ -32,14 +32,27 @@ class Problem:
     job: Job
     base: object
     scenes: list
-    data: list[dict]
+    data: list[dict]  # per test: q_kpa, eps_v, eps_a on the scene's grid
     curves: list
     spec: object
+    groups: list  # stacked scenes of equal structure, with their test indices
+    obs: list  # per group: stacked q_kpa and eps_v
+
+    @property
+    def model_args(self) -> tuple:
+        return (self.spec, self.base, self.groups)
+
+    def locate(self, i: int) -> tuple[int, int]:
+        """Group and row of test `i`."""
+        for g, (_, idx) in enumerate(self.groups):
+            if i in idx:
+                return g, idx.index(i)
+        raise IndexError(i)
 
 
 def build_problem(job: Job) -> Problem:
     import models
-    from models.likelihood import ModelSpec, Prior, to_coordinate
+    from models.likelihood import ModelSpec, Prior, stack_scenes, to_coordinate
     from models.params import ParamError, make_params
     from models.scenes import check_initial_state
     from models.terms import Terms
@@ -81,29 +94,28 @@ def build_problem(job: Job) -> Problem:
         scenes.append(scene)
         data.append({"q_kpa": r.q_kpa.to_numpy(), "eps_v": r.eps_v.to_numpy(),
                      "eps_a": r.eps_a.to_numpy()})
-    return Problem(job, base, scenes, data, curves, spec)
+    groups = stack_scenes(scenes)
+    obs = [{k: np.stack([data[i][k] for i in idx]) for k in ("q_kpa", "eps_v")}
+           for _, idx in groups]
+    return Problem(job, base, scenes, data, curves, spec, groups, obs)
 
 
-def _map_init(prob: Problem, key, steps: int):
-    """Maximum a posteriori point by Adam on the potential in unconstrained space."""
+def _map_init(prob: Problem, potential, steps: int):
+    """Maximum a posteriori point by Adam on the potential, from the prior medians."""
     import jax
+    import jax.numpy as jnp
     import optax
-    from numpyro.infer import init_to_median
-    from numpyro.infer.util import initialize_model
 
-    from models.likelihood import gsh_model
-
-    obs = [{k: v for k, v in d.items() if k != "eps_a"} for d in prob.data]
-    info = initialize_model(key, gsh_model, model_args=(prob.spec, prob.base, prob.scenes),
-                            model_kwargs={"data": obs}, init_strategy=init_to_median())
-    potential = info.potential_fn
-    x = info.param_info.z
+    x = {f"z_{n}": jnp.asarray(prob.spec.priors[n].loc) for n in prob.spec.free}
+    x["log_sigma_q"] = jnp.log(jnp.asarray(prob.spec.sigma_q_kpa))
+    x["log_sigma_v"] = jnp.log(jnp.asarray(prob.spec.sigma_v))
     opt = optax.adam(0.05)
     state = opt.init(x)
 
     @jax.jit
     def step(x, state):
         v, g = jax.value_and_grad(potential)(x)
+        g = jax.tree.map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
         upd, state = opt.update(g, state)
         return optax.apply_updates(x, upd), state, v
 
@@ -112,8 +124,7 @@ def _map_init(prob: Problem, key, steps: int):
         x, state, v = step(x, state)
         if np.isfinite(float(v)) and float(v) < best[0]:
             best = (float(v), x)
-    constrained = info.postprocess_fn(best[1])
-    return {k: v for k, v in constrained.items() if k.startswith(("z_", "sigma_"))}, best[0]
+    return jax.device_get(best[1]), best[0]
 
 
 def _job_hash(job: Job) -> str:
@@ -126,9 +137,10 @@ def _job_hash(job: Job) -> str:
 def run_job(job: Job, progress: bool = True) -> Path:
     """Run a calibration job; returns its output folder."""
     import jax
-    from numpyro.infer import MCMC, NUTS, init_to_value
+    import jax.numpy as jnp
+    from numpyro.infer import MCMC, NUTS
 
-    from models.likelihood import gsh_model
+    from models.likelihood import make_potential
 
     prob = build_problem(job)
     out = Path(job.output)
@@ -144,19 +156,22 @@ def run_job(job: Job, progress: bool = True) -> Path:
     t0 = time.perf_counter()
     key = jax.random.PRNGKey(job.seed)
     k_map, k_mcmc, k_pp = jax.random.split(key, 3)
-    obs = [{k: v for k, v in d.items() if k != "eps_a"} for d in prob.data]
+    potential = make_potential(prob.spec, prob.base, prob.groups, prob.obs)
     map_steps = int(job.sampler.get("map_steps", 300))
     if ckpt is None:
         if progress:
             print(f"[{job.name}] MAP initialisation ({map_steps} Adam steps)", flush=True)
-        init, map_pot = _map_init(prob, k_map, map_steps)
+        init, map_pot = _map_init(prob, potential, map_steps)
         ckpt = {"hash": jhash, "init": jax.device_get(init), "map_potential": map_pot,
                 "state": None, "samples": [], "extra": [], "drawn": 0, "elapsed": 0.0}
-    kernel = NUTS(gsh_model, init_strategy=init_to_value(values=ckpt["init"]),
+    kernel = NUTS(potential_fn=potential, dense_mass=True,
                   target_accept_prob=float(job.sampler.get("target_accept", 0.8)),
                   max_tree_depth=int(job.sampler.get("max_tree_depth", 8)))
+    # every chain starts near the MAP point, jittered so that r-hat can see disagreement
+    jitter = jax.random.normal(k_map, (job.chains, len(ckpt["init"])))
+    init = {k: jnp.asarray(v) + 0.01 * jitter[:, i]
+            for i, (k, v) in enumerate(sorted(ckpt["init"].items()))}
     chunk = int(job.sampler.get("chunk", max(50, job.samples // 4)))
-    margs = (prob.spec, prob.base, prob.scenes)
     fields = ("diverging", "energy", "num_steps")
     # one MCMC object: its compiled sampler is reused for every chunk
     mcmc = MCMC(kernel, num_warmup=job.warmup, num_samples=chunk, num_chains=job.chains,
@@ -164,7 +179,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
     if ckpt["state"] is None:
         if progress:
             print(f"[{job.name}] NUTS warmup: {job.chains} chains x {job.warmup}", flush=True)
-        mcmc.warmup(k_mcmc, *margs, data=obs, extra_fields=fields)
+        mcmc.warmup(k_mcmc, init_params=init, extra_fields=fields)
         ckpt["state"] = jax.device_get(mcmc.post_warmup_state)
         ckpt["elapsed"] += time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -176,7 +191,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
         if progress:
             print(f"[{job.name}] NUTS draws {ckpt['drawn'] + 1}-{ckpt['drawn'] + mcmc.num_samples}"
                   f" of {job.samples}", flush=True)
-        mcmc.run(ckpt["state"].rng_key, *margs, data=obs, extra_fields=fields)
+        mcmc.run(ckpt["state"].rng_key, extra_fields=fields)
         ckpt["samples"].append(jax.device_get(mcmc.get_samples(group_by_chain=True)))
         ckpt["extra"].append(jax.device_get(mcmc.get_extra_fields(group_by_chain=True)))
         ckpt["state"] = jax.device_get(mcmc.last_state)

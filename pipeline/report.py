@@ -21,40 +21,56 @@ def _flat(x: np.ndarray) -> np.ndarray:
 
 
 def build_datatree(prob, samples: dict, extra: dict, key):
-    """ArviZ DataTree with posterior, sample_stats, log_likelihood, observed and predictive."""
+    """ArviZ DataTree with posterior, sample_stats, log_likelihood, observed and predictive.
+
+    `samples` holds the latent coordinates, shape (chain, draw). Curves are recomputed for
+    every draw in one compiled, vmapped pass; predictive draws add the inferred noise.
+    """
     import arviz as az
     import jax
-    from numpyro.infer import Predictive, log_likelihood
+    import jax.numpy as jnp
 
-    from models.likelihood import gsh_model
+    from models.likelihood import constrain, curves, model_values, pointwise_loglik
 
-    C, D = samples["sigma_q"].shape[:2]
-    obs = [{k: v for k, v in d.items() if k != "eps_a"} for d in prob.data]
-    margs = (prob.spec, prob.base, prob.scenes)
-    latent = {k: _flat(v) for k, v in samples.items() if k.startswith(("z_", "sigma_"))}
-    ll = log_likelihood(gsh_model, latent, *margs, data=obs)
-    pp = Predictive(gsh_model, posterior_samples=latent)(key, *margs, data=None)
+    spec = prob.spec
+    C, D = samples["log_sigma_q"].shape[:2]
+    flat = {k: jnp.asarray(_flat(v)) for k, v in samples.items()}
+    vals = model_values(flat)
+
+    def per_draw(latent):
+        return curves(spec, prob.base, prob.groups, latent)
+
+    sims = jax.jit(jax.vmap(per_draw))(flat)
+    canon = jax.vmap(lambda z: constrain(spec, z, prob.base))(
+        {n: flat[f"z_{n}"] for n in spec.free})
     shape = lambda v: np.asarray(v).reshape((C, D, *np.asarray(v).shape[1:]))  # noqa: E731
-    names = list(prob.spec.free)
-    posterior = {n: samples[n] for n in names}
-    posterior.update({k: samples[k] for k in ("sigma_q", "sigma_v")})
-    posterior.update({k: v for k, v in samples.items() if k.startswith("z_")})
+    posterior = {n: shape(canon[n]) for n in spec.free}
+    posterior.update({k: shape(vals[k]) for k in ("sigma_q", "sigma_v")})
+    posterior.update({k: samples[k] for k in samples if k.startswith("z_")})
+    sig = {"q": vals["sigma_q"][:, None], "eps_v": vals["sigma_v"][:, None]}
     dims, groups_pp, groups_obs, groups_ll = {}, {}, {}, {}
+    failed = np.zeros(C * D, int)
+    keys = jax.random.split(key, 2 * len(prob.scenes))
     for i in range(len(prob.scenes)):
-        for ch in ("q", "eps_v"):
+        g, row = prob.locate(i)
+        q, v, valid = (np.asarray(x)[:, row] for x in sims[g])
+        failed += ~np.all(valid, axis=1)
+        for j, (ch, mean, col) in enumerate((("q", q, "q_kpa"), ("eps_v", v, "eps_v"))):
             site = f"{ch}_{i}"
+            obs = np.asarray(prob.data[i][col])
             dims[site] = [f"point_{i}"]
-            groups_pp[site] = shape(pp[site])
-            groups_ll[site] = shape(ll[site])
-            groups_obs[site] = np.asarray(obs[i]["q_kpa" if ch == "q" else "eps_v"])
+            ll = np.asarray(pointwise_loglik(spec, mean, sig[ch], obs))
+            groups_ll[site] = shape(np.where(valid, ll, -np.inf))
+            noise = np.asarray(jax.random.normal(keys[2 * i + j], mean.shape)) * np.asarray(
+                sig[ch])
+            groups_pp[site] = shape(np.where(valid, mean + noise, np.nan))
+            groups_obs[site] = obs
     stats = {"diverging": extra["diverging"], "energy": extra["energy"],
-             "n_steps": extra["num_steps"], "failed_solves": samples["n_failed"]}
+             "n_steps": extra["num_steps"], "failed_solves": shape(failed)}
     coords = {f"point_{i}": prob.data[i]["eps_a"] for i in range(len(prob.scenes))}
-    dt = az.from_dict({"posterior": posterior, "sample_stats": stats,
-                       "log_likelihood": groups_ll, "posterior_predictive": groups_pp,
-                       "observed_data": groups_obs}, dims=dims, coords=coords)
-    _ = jax  # predictive draws use the key given
-    return dt
+    return az.from_dict({"posterior": posterior, "sample_stats": stats,
+                         "log_likelihood": groups_ll, "posterior_predictive": groups_pp,
+                         "observed_data": groups_obs}, dims=dims, coords=coords)
 
 
 def _sha(path: Path) -> str:
@@ -88,7 +104,13 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
         z = np.asarray(dt.posterior[f"z_{n}"].values).ravel()
         lo, hi = summ.loc[n, "hdi94_lb"], summ.loc[n, "hdi94_ub"]
         width_ratio = float(np.std(z) / prob.spec.priors[n].scale)
+        from models.likelihood import coordinate
+
         fitted["parameters"][n] = {
+            "sampled_as": {"log": f"log {n}", "logit1m": "logit(1-alpha)", "identity": n,
+                           "K": "log K, K = B0 (1-alpha)^(5/2)"}.get(
+                coordinate(n, prob.spec.free), coordinate(n, prob.spec.free).replace(
+                    "ratio:", f"log({n}/") + ")"),
             "median": float(np.median(x)), "mean": float(np.mean(x)), "sd": float(np.std(x)),
             "hdi94": [float(lo), float(hi)], "unit": REGISTRY[n].unit,
             "posterior_to_prior_width": width_ratio,
@@ -200,7 +222,8 @@ def render_html(prob, summ, diag, fitted, figs) -> str:
     job = prob.job
     ok = diag["verdict"] == "pass"
     rows = "".join(
-        f"<tr><td>{html.escape(n)}</td><td>{v['median']:.4g}</td><td>{v['sd']:.3g}</td>"
+        f"<tr><td>{html.escape(n)}<br><small>sampled as {html.escape(v['sampled_as'])}"
+        f"</small></td><td>{v['median']:.4g}</td><td>{v['sd']:.3g}</td>"
         f"<td>[{v['hdi94'][0]:.4g}, {v['hdi94'][1]:.4g}]</td><td>{html.escape(v['unit'])}</td>"
         f"<td>{summ.loc[n, 'r_hat']:.3f}</td><td>{summ.loc[n, 'ess_bulk']:.0f}</td>"
         f"<td>{'yes' if v['constrained_by_data'] else 'no (prior-dominated)'}</td></tr>"
@@ -230,7 +253,9 @@ Failed checks:</p><ul>{fails}</ul>
 <table><tr><th>parameter</th><th>median</th><th>sd</th><th>94 % HDI</th><th>unit</th>
 <th>r-hat</th><th>ESS bulk</th><th>constrained by the data?</th></tr>{rows}</table>
 <p>"Constrained" means the posterior sd in the sampling coordinate is below half the
-prior's; otherwise the prior dominates and the value is not a finding of the data.
+prior's; otherwise the prior dominates and the value is not a finding of the data. Where
+a parameter is sampled as a combination (e.g. K = B0 (1-alpha)^(5/2)), the flag refers
+to that combination.
 Fixed parameters: <code>{html.escape(json.dumps(fitted['fixed']))}</code></p>
 <h2>Tests</h2><ul>{tests}</ul>
 {img}

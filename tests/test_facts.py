@@ -88,3 +88,21 @@ def test_stationary_Tg_is_the_long_time_limit_of_the_dynamic_equation():
     np.testing.assert_allclose(dyn.T_g[late], stat.T_g[late], rtol=1e-3)
     np.testing.assert_allclose(dyn.q[late], stat.q[late], rtol=1e-3)
     assert float(dyn.T_g[0]) == 0.0 < float(stat.T_g[0])  # the dynamic one starts from rest
+
+
+def test_B0_and_alpha_enter_only_as_B0_times_one_minus_alpha_to_the_five_halves():
+    """[derived] w1 is homogeneous of degree 5/2 in u (C = 1): scaling u by c, 1-alpha by c
+    and B0 by c^(-5/2) leaves every stress and strain of an element test unchanged, so
+    element tests identify only K = B0 (1-alpha)^(5/2), not B0 and alpha apart."""
+    p = models.default_params()
+    c = 0.5
+    one = 1 - float(p.alpha)
+    q = p._replace(alpha=1 - c * one, B0=p.B0 * c**-2.5)
+    for kind in ("drained_triaxial", "undrained_triaxial"):
+        scene = models.make_scene(kind, 150.0, 0.8, eps_a_max=0.02, n=21)
+        a, b = models.simulate(p, scene), models.simulate(q, scene)
+        np.testing.assert_allclose(a.q, b.q, rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(a.eps_v, b.eps_v, rtol=1e-9, atol=1e-14)
+        # while B0 alone does matter
+        r = models.simulate(p._replace(B0=p.B0 * c**-2.5), scene)
+        assert float(np.max(np.abs(r.q - a.q))) > 1e3

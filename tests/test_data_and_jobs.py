@@ -1,0 +1,92 @@
+"""Curve loading/validation and job-file errors: one line naming the file, key or row."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.data import engineering_to_natural, load_curve_csv, resample
+from pipeline.io import UserError
+from pipeline.job import load_job
+
+GOOD = pd.DataFrame({"eps_a": [0.0, 0.01, 0.02, 0.03], "eps_v": [0.0, 0.001, 0.002, 0.0025],
+                     "q_kpa": [0.0, 50.0, 80.0, 90.0]})
+
+
+def csv(tmp_path, df, name="c.csv"):
+    path = tmp_path / name
+    df.to_csv(path, index=False)
+    return path
+
+
+def test_engineering_strain_is_converted(tmp_path):
+    df = load_curve_csv(csv(tmp_path, GOOD), strain="engineering")
+    np.testing.assert_allclose(df.eps_a, -np.log(1 - GOOD.eps_a))
+    np.testing.assert_allclose(engineering_to_natural([0.1]), [0.1053605156578263])
+
+
+@pytest.mark.parametrize(("change", "needle"), [
+    (lambda d: d.drop(columns="q_kpa"), "missing column 'q_kpa'"),
+    (lambda d: d.assign(q_kpa=[0.0, np.nan, 1.0, 2.0]), "column 'q_kpa' row 3"),
+    (lambda d: d.assign(eps_a=[0.0, 0.02, 0.01, 0.03]), "column 'eps_a' row 4"),
+    (lambda d: d.assign(eps_a=[0.0, 1.0, 2.0, 3.0]), "percent"),
+    (lambda d: d.assign(q_kpa=[0.0, 5e5, 8e5, 9e5]), "kPa"),
+    (lambda d: d.iloc[:2], "at least 3"),
+])
+def test_validation_names_file_column_row(tmp_path, change, needle):
+    path = csv(tmp_path, change(GOOD.copy()))
+    with pytest.raises(UserError, match=needle) as err:
+        load_curve_csv(path)
+    assert str(path) in str(err.value)
+
+
+def test_resample_keeps_ends_and_interpolates():
+    r = resample(GOOD, 7)
+    np.testing.assert_allclose(r.eps_a, np.linspace(0, 0.03, 7))
+    np.testing.assert_allclose(r.q_kpa.iloc[[0, 2, 4, 6]], GOOD.q_kpa)
+
+
+JOB = """
+[job]
+name = "t"
+model = "seed"
+[[tests]]
+file = "c.csv"
+kind = "drained_triaxial"
+p0_kpa = 100.0
+e0 = 0.8
+[params]
+free = ["B0", "alpha"]
+[params.fixed]
+xi = 1.6
+[sampler]
+chains = 2
+"""
+
+
+@pytest.mark.parametrize(("old", "new", "needle"), [
+    ('model = "seed"', 'model = "hypo"', "job.model"),
+    ('kind = "drained_triaxial"', 'kind = "shear_box"', "tests[0].kind"),
+    ("p0_kpa = 100.0", "p0_kpa = -1.0", "tests[0].p0_kpa"),
+    ("e0 = 0.8", "", "tests[0].e0"),
+    ('free = ["B0", "alpha"]', 'free = ["B0", "Lambda"]', "unknown parameter 'Lambda'"),
+    ("xi = 1.6", "B0 = 1e9", "both free and fixed"),
+    ("xi = 1.6", "colour = 1", "params.fixed.colour"),
+    ("chains = 2", "chains = 0", "sampler.chains"),
+    ("chains = 2", "chainz = 2", "sampler.chainz"),
+    ('name = "t"', 'name = "t', "malformed TOML"),
+])
+def test_job_errors_name_the_key(tmp_path, old, new, needle):
+    csv(tmp_path, GOOD)
+    path = tmp_path / "job.toml"
+    path.write_text(JOB.replace(old, new))
+    with pytest.raises(UserError, match=needle.replace("[", r"\[").replace("]", r"\]")):
+        load_job(path)
+
+
+def test_job_paths_are_relative_to_the_job(tmp_path):
+    csv(tmp_path, GOOD)
+    path = tmp_path / "job.toml"
+    path.write_text(JOB)
+    job = load_job(path)
+    assert job.tests[0].file == tmp_path / "c.csv"
+    assert job.free == ["B0", "alpha"] and job.fixed == {"xi": 1.6} and job.chains == 2
