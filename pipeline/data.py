@@ -8,7 +8,6 @@ A source that gives engineering strains (`dH/H0`, `dV/V0`) is converted on load:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -18,21 +17,6 @@ from .io import UserError
 
 REQUIRED = ("eps_a", "eps_v", "q_kpa")
 OPTIONAL = ("p_kpa", "e")
-
-
-@dataclass(frozen=True)
-class TestMeta:
-    """What a test is: its scene and initial state, and where its data came from."""
-
-    kind: str
-    p0_kpa: float
-    e0: float
-    rho_s: float = 2650.0
-    axial_rate: float = 1e-5
-    strain: str = "natural"
-    direction: str = "compression"
-    name: str = ""
-    provenance: dict = field(default_factory=dict)
 
 
 def engineering_to_natural(eps_eng: np.ndarray) -> np.ndarray:

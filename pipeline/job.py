@@ -26,6 +26,8 @@ SAMPLER_KEYS = {"chains", "warmup", "samples", "seed", "map_steps", "target_acce
 
 @dataclass
 class TestSpec:
+    """One measured curve of a job and its test metadata (soil-mechanics units)."""
+
     file: Path
     kind: str
     p0_kpa: float
