@@ -64,6 +64,8 @@ def _scipy_curve(method, rtol, p, scene):
 
 
 def run(args) -> int:
+    if args.which == "infer":
+        return run_infer(args)
     try:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
         pinned = "pinned to one core"
@@ -75,8 +77,6 @@ def run(args) -> int:
     import models
     from models.params import stack_params
 
-    if args.which != "forward":
-        raise ValueError(args.which)
     reps = args.repeats
     p = models.default_params()
     scene = models.make_scene("drained_triaxial", 100.0, 0.8, axial_rate=1e-5, eps_a_max=0.2,
@@ -142,4 +142,35 @@ def run(args) -> int:
     print(f"  speed-up vs SciPy ({method}, error {e_sp:.1e} vs {err:.1e}): "
           f"one curve {t_sp / t_fwd:,.0f}x (target >= 10), "
           f"per curve in the batch {t_sp / (t_batch / B):,.0f}x (target >= 100)")
+    return 0
+
+
+def run_infer(args) -> int:
+    """Wall time, gradient evaluations and ESS per second of the bundled calibration job."""
+    import json
+
+    import arviz as az
+
+    from .cli import DEFAULT_JOB
+    from .infer import run_job
+    from .job import load_job
+
+    job = load_job(args.job or DEFAULT_JOB, output=args.output)
+    if args.quick:
+        job.sampler.update(warmup=min(job.warmup, 100), samples=min(job.samples, 100))
+    print(f"gsh bench infer: {job.path} ({len(job.free)} free, {len(job.tests)} curves, "
+          f"{job.chains} chains x {job.warmup} warmup + {job.samples} draws)")
+    t0 = time.perf_counter()
+    out = run_job(job, progress=False)
+    wall = time.perf_counter() - t0
+    diag = json.loads((out / "diagnostics.json").read_text())
+    dt = az.from_netcdf(str(out / "posterior.nc"))
+    n_grad = int(dt.sample_stats["n_steps"].values.sum())
+    print(f"  wall time            {wall:8.1f} s (sampling incl. compilation "
+          f"{diag['sampling_seconds']:.1f} s; target <= 180 s)")
+    print(f"  gradient evaluations {n_grad:8d} in the draws (warmup not counted)")
+    print(f"  min bulk ESS         {diag['ess_bulk_min']:8.0f}  -> "
+          f"{diag['ess_bulk_min'] / wall:.2f} ESS/s over the wall time")
+    print(f"  verdict              {diag['verdict']}"
+          + (f" ({'; '.join(diag['failed'])})" if diag["failed"] else ""))
     return 0
