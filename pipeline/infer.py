@@ -55,7 +55,6 @@ def build_problem(job: Job) -> Problem:
     from models.likelihood import ModelSpec, Prior, stack_scenes, to_coordinate
     from models.params import ParamError, make_params
     from models.scenes import check_initial_state
-    from models.terms import Terms
 
     if job.model == "seed" and job.fixed.get("alpha1", 0.0) != 0.0:
         raise UserError(f"{job.path}: 'alpha1' is used only by the model 'alpha1'")
@@ -78,7 +77,6 @@ def build_problem(job: Job) -> Problem:
     priors = {n: Prior(to_coordinate(n, values[n], job.free, values),
                        float(job.priors.get(n, {}).get("scale", 1.0))) for n in job.free}
     spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise)
-    terms = Terms(Tg="stationary", P_T=False, viscous=False, model=job.model)
     scenes, data, curves = [], [], []
     for t in job.tests:
         df = load_curve_csv(t.file, t.strain)
@@ -86,7 +84,7 @@ def build_problem(job: Job) -> Problem:
         r = resample(df, job.points)
         scene = models.make_scene(t.kind, t.p0_kpa, t.e0, rho_s=t.rho_s,
                                   axial_rate=t.axial_rate, eps_a_max=float(abs(r.eps_a.iloc[-1])),
-                                  n=job.points, direction=t.direction, terms=terms)
+                                  n=job.points, direction=t.direction, model=job.model)
         try:
             check_initial_state(base, scene)
         except ValueError as exc:
