@@ -12,7 +12,7 @@ import json
 import pickle
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +53,7 @@ class Problem:
 def build_problem(job: Job) -> Problem:
     import models
     from models.likelihood import ModelSpec, Prior, stack_scenes, to_coordinate
-    from models.params import ParamError, make_params
+    from models.params import ParamError, has_cap, make_params
     from models.scenes import check_initial_state
 
     if job.model == "seed" and job.fixed.get("alpha1", 0.0) != 0.0:
@@ -84,7 +84,9 @@ def build_problem(job: Job) -> Problem:
         r = resample(df, job.points)
         scene = models.make_scene(t.kind, t.p0_kpa, t.e0, rho_s=t.rho_s,
                                   axial_rate=t.axial_rate, eps_a_max=float(abs(r.eps_a.iloc[-1])),
-                                  n=job.points, direction=t.direction, model=job.model)
+                                  n=job.points, direction=t.direction,
+                                  terms=replace(models.DEFAULT_TERMS[t.kind], model=job.model,
+                                                cap=has_cap({**job.fixed, **job.priors})))
         try:
             check_initial_state(base, scene)
         except ValueError as exc:
