@@ -38,17 +38,24 @@ TERMS_KEYS = {"Tg": str, "P_T": bool, "viscous": bool}
 REQUIRED_SCENE_KEYS = ("kind", "p0_kpa", "e0")
 
 
-def read_json(path: str | Path) -> dict[str, Any]:
-    """A JSON object from `path`, or `UserError` naming the file and the problem."""
+def read_text(path: str | Path) -> str:
+    """The text of a user's file, or `UserError` naming the file (missing, unreadable)."""
     path = Path(path)
     if not path.is_file():
         raise UserError(f"{path}: file not found")
     try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{path}: malformed JSON ({exc.msg} at line {exc.lineno})") from None
+        return path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise UserError(f"{path}: cannot read ({exc})") from None
+
+
+def read_json(path: str | Path) -> dict[str, Any]:
+    """A JSON object from `path`, or `UserError` naming the file and the problem."""
+    path = Path(path)
+    try:
+        data = json.loads(read_text(path))
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{path}: malformed JSON ({exc.msg} at line {exc.lineno})") from None
     if not isinstance(data, dict):
         raise UserError(f"{path}: expected a JSON object of keys")
     return data

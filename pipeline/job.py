@@ -14,7 +14,7 @@ from models.params import REGISTRY
 from models.scenes import KINDS
 from models.variants import VARIANTS
 
-from .io import UserError
+from .io import UserError, read_text
 
 JOB_KEYS = {"name", "model", "output", "points", "noise", "description"}
 TEST_KEYS = {"file", "kind", "p0_kpa", "e0", "rho_s", "axial_rate", "strain", "direction",
@@ -90,10 +90,8 @@ def _num(path: Path, key: str, value: Any, positive: bool = True) -> float:
 def load_job(path: str | Path, output: str | Path | None = None) -> Job:
     """Parse and check a job file; relative data paths are taken from the job's folder."""
     path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: file not found")
     try:
-        doc = tomllib.loads(path.read_text())
+        doc = tomllib.loads(read_text(path))
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{path}: malformed TOML ({exc})") from None
     _check_keys("top level", doc, {"job", "tests", "params", "sampler"}, path)
