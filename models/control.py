@@ -10,8 +10,8 @@ stiffness) is formed once per call; the condition is then cheap to evaluate for 
 With `T_g` a state variable, `d_t u` and `d_t rho` are affine in `v`, so one Newton step
 is exact. With the stationary `T_g(v)` of n9 the condition is nonlinear (homogeneous of
 degree one in `v`): Newton from the elastic solution (`T_g = 0`). The iterations run
-without gradient; one last step carries it, which gives the implicit-function derivative
-at convergence.
+without gradient; one last step carries it (with its Jacobian held constant), which
+gives the implicit-function derivative at convergence.
 
 Known directions enter as rows `v_i - v_prescribed_i = 0`, so one 2x2 solve covers every
 control (strain, stress, mixed). `P_T` enters through its density dependence; its
@@ -68,7 +68,7 @@ def solve_velocity(
     """The velocity gradient `(v_r, v_a)` that satisfies the scene's control.
 
     `guess` (e.g. the previous step's solution) replaces the elastic starting point; a
-    warm start then takes half of `newton_iters` (at least 2).
+    warm start then takes `newton_iters - 1` (at least 2).
     Returns `(v2, T_g, step)`: `step` is the size of the last Newton correction relative to
     `|v|`, the convergence measure (0 up to round-off for an affine condition).
     """
@@ -96,8 +96,11 @@ def solve_velocity(
         return jnp.where(unknown, ctrl, v2 - v_known)
 
     def step(v2: Array, T_g_fixed: ArrayLike | None) -> Array:
+        # J carries no gradient: at convergence (r = 0) the step's derivative is then
+        # exactly the implicit-function one, -J^{-1} dr/dtheta, and the reverse pass does
+        # not differentiate the Jacobian (second derivatives of the stiffness)
         r, J = _value_and_jacobian(lambda x: residual(x, T_g_fixed), v2)
-        return v2 - solve2(J, r)
+        return v2 - solve2(jax.lax.stop_gradient(J), r)
 
     v2 = jnp.where(unknown, 0.0, v_known)
     if T_g_state is not None:
@@ -108,9 +111,12 @@ def solve_velocity(
             v2 = jax.lax.stop_gradient(step(v2, jnp.asarray(0.0)))  # elastic guess
         else:
             v2 = jax.lax.stop_gradient(jnp.where(unknown, guess, v_known))
-        iters = newton_iters if guess is None else max(2, newton_iters // 2)
-        for _ in range(iters - 1):
+        iters = newton_iters if guess is None else max(2, newton_iters - 1)
+        if iters == 2:
             v2 = jax.lax.stop_gradient(step(v2, None))
+        else:  # a loop, not unrolled: the step appears once in the program
+            v2 = jax.lax.stop_gradient(
+                jax.lax.fori_loop(0, iters - 1, lambda _, x: step(x, None), v2))
         v_prev = v2
         v_new = step(v2, None)
     scale = jnp.max(jnp.abs(v_new)) + 1e-300

@@ -126,7 +126,9 @@ def initial_Delta(p: Params, scene: Scene, iters: int = 5) -> Array:
     """`Delta0` with `sigma^s(u0, rho0) = p0` for isotropic `u0 = -(Delta0/3) 1`.
 
     Newton in `log Delta` on `log sigma^s`: exact in one step for a power law, so a few
-    iterations converge for any energy; the stress is the AD-derived one.
+    iterations converge for any energy; the stress is the AD-derived one. The iterations
+    carry no gradient and one last step does, which gives the implicit-function derivative
+    without differentiating the loop.
     """
 
     def log_sigma(x: Array) -> Array:
@@ -134,11 +136,14 @@ def initial_Delta(p: Params, scene: Scene, iters: int = 5) -> Array:
         s = rates.static_stress(u, scene.rho0, scene.Tg0, p, scene.terms)
         return jnp.log(jnp.maximum(jnp.sum(s) / 3.0, 1e-300))
 
-    x = jnp.log(1e-3)
     target = jnp.log(scene.p0)
-    for _ in range(iters):
-        x = x - (log_sigma(x) - target) / jax.grad(log_sigma)(x)
-    return jnp.exp(x)
+
+    def newton(_, x):
+        r, dr = jax.value_and_grad(log_sigma)(x)
+        return x - (r - target) / jax.lax.stop_gradient(dr)
+
+    x = jax.lax.stop_gradient(jax.lax.fori_loop(0, iters - 1, newton, jnp.log(1e-3)))
+    return jnp.exp(newton(0, x))
 
 
 def _unpack(y: Array, dynamic: bool):
@@ -184,34 +189,41 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int):
     """Classical RK4 on the output grid; returns states and control solutions at `ts`.
 
     The first stage of each interval is evaluated at an output time, so its control
-    solution is the one reported there; each stage warm-starts the Newton iteration.
+    solution is the one reported there; each stage warm-starts the Newton iteration. One
+    RK4 step appears once in the program (the substeps loop over it), which keeps the
+    compiled gradient small.
     """
     h = (ts[1] - ts[0]) / substeps
 
-    def rk4_step(z, guess, t, k1):
-        k2, a2 = field(t + h / 2, z + h / 2 * k1, guess)
-        k3, _ = field(t + h / 2, z + h / 2 * k2, a2[0])
-        k4, a4 = field(t + h, z + h * k3, a2[0])
-        return z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), a4[0]
+    c = jnp.array([0.0, 0.5, 0.5, 1.0])  # stage offsets (of h) ...
+    w = jnp.array([1.0, 2.0, 2.0, 1.0]) / 6.0  # ... and weights
 
-    def substep(i, carry):
-        z, guess, t_k = carry
-        t = t_k + i * h
-        k1, _ = field(t, z, guess)
-        z, guess = rk4_step(z, guess, t, k1)
-        return z, guess, t_k
+    def rk4_step(z, guess, t, aux):
+        def stage(i, carry):  # the stages in a loop: the field appears once in the program
+            k, acc, guess, aux = carry
+            k, a = field(t + c[i] * h, z + c[i] * h * k, guess)
+            aux = jax.tree.map(lambda new, old: jnp.where(i == 0, new, old), a, aux)
+            return k, acc + w[i] * k, a[0], aux
+
+        _, acc, guess, aux = jax.lax.fori_loop(0, 4, stage, (jnp.zeros_like(z),) * 2
+                                               + (guess, aux))
+        return z + h * acc, guess, aux
 
     def interval(carry, t_k):
-        z, guess = carry
-        k1, aux = field(t_k, z, guess)
-        out = (z, aux)
-        z, guess = rk4_step(z, guess, t_k, k1)
-        if substeps > 1:
-            z, guess, _ = jax.lax.fori_loop(1, substeps, substep, (z, guess, t_k))
-        return (z, guess), out
+        def substep(i, carry):  # aux: the control at t_k, from the first stage of substep 0
+            z, guess, aux = carry
+            z, guess, a1 = rk4_step(z, guess, t_k + i * h, aux)
+            aux = jax.tree.map(lambda new, old: jnp.where(i == 0, new, old), a1, aux)
+            return z, guess, aux
+
+        if substeps == 1:
+            z, guess, aux = substep(0, carry)
+        else:
+            z, guess, aux = jax.lax.fori_loop(0, substeps, substep, carry)
+        return (z, guess, aux), (carry[0], aux)
 
     _, aux0 = field(ts[0], z0, None)
-    (z_end, guess), (zs, auxs) = jax.lax.scan(interval, (z0, aux0[0]), ts[:-1])
+    (z_end, guess, _), (zs, auxs) = jax.lax.scan(interval, (z0, aux0[0], aux0), ts[:-1])
     _, aux_end = field(ts[-1], z_end, guess)
     zs = jnp.concatenate([zs, z_end[None]])
     auxs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), auxs, aux_end)

@@ -101,7 +101,11 @@ def build_problem(job: Job) -> Problem:
 
 
 def _map_init(prob: Problem, potential, steps: int):
-    """Maximum a posteriori point by Adam on the potential, from the prior medians."""
+    """Maximum a posteriori point by Adam on the potential, from the prior medians.
+
+    Only `value_and_grad(potential)` is compiled (the optax update is a few scalars and runs
+    eagerly), so the Laplace step below reuses the same executable.
+    """
     import jax
     import jax.numpy as jnp
     import optax
@@ -109,22 +113,53 @@ def _map_init(prob: Problem, potential, steps: int):
     x = {f"z_{n}": jnp.asarray(prob.spec.priors[n].loc) for n in prob.spec.free}
     x["log_sigma_q"] = jnp.log(jnp.asarray(prob.spec.sigma_q_kpa))
     x["log_sigma_v"] = jnp.log(jnp.asarray(prob.spec.sigma_v))
+    value_and_grad = jax.jit(jax.value_and_grad(potential))
     opt = optax.adam(0.05)
     state = opt.init(x)
-
-    @jax.jit
-    def step(x, state):
-        v, g = jax.value_and_grad(potential)(x)
-        g = jax.tree.map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
-        upd, state = opt.update(g, state)
-        return optax.apply_updates(x, upd), state, v
-
     best = (np.inf, x)
     for _ in range(steps):
-        x, state, v = step(x, state)
+        v, g = value_and_grad(x)
         if np.isfinite(float(v)) and float(v) < best[0]:
             best = (float(v), x)
-    return jax.device_get(best[1]), best[0]
+        g = jax.tree.map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
+        upd, state = opt.update(g, state)
+        x = optax.apply_updates(x, upd)
+    return jax.device_get(best[1]), best[0], value_and_grad
+
+
+def laplace_covariance(value_and_grad, x: dict, h: float = 1e-4) -> np.ndarray | None:
+    """Inverse Hessian of the potential at `x` (keys in sorted order), or None.
+
+    The Hessian comes from central differences of the compiled gradient (2 evaluations per
+    coordinate: no second-order program to compile). Eigenvalues are floored at 1e-8 of
+    the largest so that a flat (prior-dominated) or slightly non-convex direction still
+    gives a usable matrix; None if a gradient is not finite. Used as NUTS' initial inverse
+    mass matrix: with identity scaling the early warmup runs at the step size of the
+    best-constrained coordinate and fills trees of depth 8.
+    """
+    import jax.numpy as jnp
+
+    keys = sorted(x)
+    x0 = np.array([float(x[k]) for k in keys])
+
+    def grad_at(vec):
+        _, g = value_and_grad({k: jnp.asarray(vec[i]) for i, k in enumerate(keys)})
+        return np.array([float(g[k]) for k in keys])
+
+    n = len(keys)
+    H = np.empty((n, n))
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = h
+        H[:, i] = (grad_at(x0 + e) - grad_at(x0 - e)) / (2 * h)
+    if not np.all(np.isfinite(H)):
+        return None
+    H = 0.5 * (H + H.T)
+    lam, V = np.linalg.eigh(H)
+    if lam[-1] <= 0:
+        return None
+    lam = np.maximum(lam, 1e-8 * lam[-1])
+    return (V / lam) @ V.T
 
 
 def _job_hash(job: Job) -> str:
@@ -161,16 +196,26 @@ def run_job(job: Job, progress: bool = True) -> Path:
     if ckpt is None:
         if progress:
             print(f"[{job.name}] MAP initialisation ({map_steps} Adam steps)", flush=True)
-        init, map_pot = _map_init(prob, potential, map_steps)
+        init, map_pot, value_and_grad = _map_init(prob, potential, map_steps)
+        cov = laplace_covariance(value_and_grad, init)
+        if progress:
+            print(f"[{job.name}] MAP potential {map_pot:.2f}; Laplace mass matrix "
+                  + ("used" if cov is not None else "not usable (identity)"), flush=True)
         ckpt = {"hash": jhash, "init": jax.device_get(init), "map_potential": map_pot,
-                "state": None, "samples": [], "extra": [], "drawn": 0, "elapsed": 0.0}
+                "laplace_cov": cov, "state": None, "samples": [], "extra": [], "drawn": 0,
+                "elapsed": 0.0}
     kernel = NUTS(potential_fn=potential, dense_mass=True,
+                  inverse_mass_matrix=(None if ckpt.get("laplace_cov") is None
+                                       else jnp.asarray(ckpt["laplace_cov"])),
                   target_accept_prob=float(job.sampler.get("target_accept", 0.8)),
                   max_tree_depth=int(job.sampler.get("max_tree_depth", 8)))
-    # every chain starts near the MAP point, jittered so that r-hat can see disagreement
-    jitter = jax.random.normal(k_map, (job.chains, len(ckpt["init"])))
-    init = {k: jnp.asarray(v) + 0.01 * jitter[:, i]
-            for i, (k, v) in enumerate(sorted(ckpt["init"].items()))}
+    # chains start from draws of the Laplace approximation (else near the MAP point), so
+    # that r-hat can see disagreement between them
+    keys = sorted(ckpt["init"])
+    jitter = np.asarray(jax.random.normal(k_map, (job.chains, len(keys))))
+    cov = ckpt.get("laplace_cov")
+    jitter = jitter @ np.linalg.cholesky(cov).T if cov is not None else 0.01 * jitter
+    init = {k: jnp.asarray(ckpt["init"][k]) + jitter[:, i] for i, k in enumerate(keys)}
     chunk = int(job.sampler.get("chunk", max(50, job.samples // 4)))
     fields = ("diverging", "energy", "num_steps")
     # one MCMC object: its compiled sampler is reused for every chunk
