@@ -176,7 +176,19 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _expose_cores() -> None:
+    """Let XLA see each CPU core as a device (before JAX is imported), so that NUTS chains
+    run in parallel, one per core, instead of vectorised on one."""
+    import os
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags and "jax" not in sys.modules:
+        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n or 1}"
+
+
 def main(argv: list[str] | None = None) -> int:
+    _expose_cores()
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

@@ -23,6 +23,7 @@ from .job import Job
 
 RHAT_MAX = 1.01
 ESS_MIN = 400
+CHECKPOINT_VERSION = 2  # a checkpoint of another layout is not resumed
 
 
 @dataclass
@@ -100,66 +101,180 @@ def build_problem(job: Job) -> Problem:
     return Problem(job, base, scenes, data, curves, spec, groups, obs)
 
 
-def _map_init(prob: Problem, potential, steps: int):
-    """Maximum a posteriori point by Adam on the potential, from the prior medians.
+class Objective:
+    """The potential of a problem as a function of one vector (latent names in sorted
+    order), with its gradient; one compiled `value_and_grad` serves Adam, the Newton
+    polish, the Hessian and the starting points."""
 
-    Only `value_and_grad(potential)` is compiled (the optax update is a few scalars and runs
-    eagerly), so the Laplace step below reuses the same executable.
+    def __init__(self, potential, keys: list[str]):
+        import jax
+
+        self.keys = keys
+        self._vg = jax.jit(jax.value_and_grad(potential))
+
+    def latent(self, x: np.ndarray) -> dict:
+        import jax.numpy as jnp
+
+        return {k: jnp.asarray(x[..., i]) for i, k in enumerate(self.keys)}
+
+    def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        v, g = self._vg(self.latent(x))
+        return float(v), np.array([float(g[k]) for k in self.keys])
+
+    def hessian(self, x: np.ndarray, h: float = 1e-5) -> np.ndarray:
+        """Central differences of the gradient (no second-order program to compile)."""
+        n = len(x)
+        H = np.empty((n, n))
+        for i in range(n):
+            e = np.zeros(n)
+            e[i] = h
+            H[:, i] = (self(x + e)[1] - self(x - e)[1]) / (2 * h)
+        return 0.5 * (H + H.T)
+
+
+def latent_keys(prob: Problem) -> list[str]:
+    from models.likelihood import latent_names
+
+    return sorted(latent_names(prob.spec))
+
+
+def prior_draws(prob: Problem, keys: list[str], n: int, seed: int) -> np.ndarray:
+    """The prior medians and `n - 1` prior draws as latent vectors (rows, `keys` order)."""
+    rng = np.random.default_rng(seed)
+    spec = prob.spec
+    loc = {f"z_{k}": spec.priors[k].loc for k in spec.free}
+    scale = {f"z_{k}": spec.priors[k].scale for k in spec.free}
+    x = np.empty((n, len(keys)))
+    for j, k in enumerate(keys):
+        if k.startswith("z_"):
+            x[:, j] = loc[k] + scale[k] * rng.standard_normal(n)
+        else:  # half-normal noise scales, sampled as logs
+            s0 = spec.sigma_q_kpa if k == "log_sigma_q" else spec.sigma_v
+            x[:, j] = np.log(s0 * np.abs(rng.standard_normal(n)) + 1e-12)
+        x[0, j] = loc[k] if k.startswith("z_") else np.log(
+            spec.sigma_q_kpa if k == "log_sigma_q" else spec.sigma_v)
+    return x
+
+
+def find_map(obj: Objective, starts: np.ndarray, adam_steps: int, keep: int = 4
+             ) -> tuple[np.ndarray, float, np.ndarray | None]:
+    """Maximum a posteriori point from several starting points.
+
+    The potential is screened at every start (one gradient evaluation each); from the
+    `keep` best, Adam then Newton (`local_map`) run to a mode and the lowest is returned.
+    Several starts because the posterior can have a false basin at the edge of the region
+    where the solve fails (e.g. a curve that reaches yield): measured on the bundled job,
+    Adam + Newton from the prior medians alone stopped there at potential -96, against
+    -495 at the mode near the truth.
+    """
+    v0 = np.array([obj(x)[0] for x in starts])
+    order = [i for i in np.argsort(v0) if np.isfinite(v0[i])][:keep]
+    if not order:
+        return starts[0], np.inf, None
+    best = min((local_map(obj, starts[i], adam_steps) for i in order), key=lambda r: r[1])
+    return best
+
+
+def local_map(obj: Objective, x: np.ndarray, adam_steps: int, newton_steps: int = 30,
+             gtol: float = 1e-3) -> tuple[np.ndarray, float, np.ndarray | None]:
+    """A local mode from `x`: Adam (optax), then Newton.
+
+    Adam brings the point into the basin; Levenberg-Marquardt steps on the finite-difference
+    Hessian then converge to the mode (Adam alone stalls many posterior widths away in the
+    tightly constrained coordinates). Stops when the Newton decrement `g^T H^-1 g` is below
+    `gtol`. Returns the point, its potential and the Hessian there (None if not usable).
     """
     import jax
     import jax.numpy as jnp
     import optax
 
-    x = {f"z_{n}": jnp.asarray(prob.spec.priors[n].loc) for n in prob.spec.free}
-    x["log_sigma_q"] = jnp.log(jnp.asarray(prob.spec.sigma_q_kpa))
-    x["log_sigma_v"] = jnp.log(jnp.asarray(prob.spec.sigma_v))
-    value_and_grad = jax.jit(jax.value_and_grad(potential))
     opt = optax.adam(0.05)
-    state = opt.init(x)
-    best = (np.inf, x)
-    for _ in range(steps):
-        v, g = value_and_grad(x)
-        if np.isfinite(float(v)) and float(v) < best[0]:
-            best = (float(v), x)
-        g = jax.tree.map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
-        upd, state = opt.update(g, state)
-        x = optax.apply_updates(x, upd)
-    return jax.device_get(best[1]), best[0], value_and_grad
+    update = jax.jit(opt.update)
+    state = opt.init(jnp.asarray(x))
+    best_v, best_x = np.inf, x
+    for _ in range(adam_steps):
+        v, g = obj(x)
+        if np.isfinite(v) and v < best_v:
+            best_v, best_x = v, x
+        upd, state = update(jnp.asarray(np.where(np.isfinite(g), g, 0.0)), state)
+        x = x + np.asarray(upd)
+    x, v = best_x, best_v
+    mu = 1e-3
+    H = None
+    for _ in range(newton_steps):
+        v, g = obj(x)
+        H = obj.hessian(x)
+        if not np.all(np.isfinite(H)) or not np.all(np.isfinite(g)):
+            return x, v, None
+        lam, V = np.linalg.eigh(H)
+        if lam[0] > 0 and g @ (V / lam) @ V.T @ g < gtol:
+            break
+        while mu < 1e8:  # damped step: shrink it until the potential decreases
+            shift = mu * max(1.0, abs(lam[-1]))
+            step = -(V / np.maximum(lam + shift, 1e-12 * abs(lam[-1]))) @ V.T @ g
+            v_new, _ = obj(x + step)
+            if np.isfinite(v_new) and v_new < v:
+                x, mu = x + step, max(mu / 10, 1e-9)
+                break
+            mu *= 10
+        else:
+            break
+    v, _ = obj(x)
+    return x, v, H
 
 
-def laplace_covariance(value_and_grad, x: dict, h: float = 1e-4) -> np.ndarray | None:
-    """Inverse Hessian of the potential at `x` (keys in sorted order), or None.
+def laplace_covariance(H: np.ndarray | None, floor: float = 0.25) -> np.ndarray | None:
+    """Inverse Hessian of the potential at the mode, the Laplace approximation's covariance.
 
-    The Hessian comes from central differences of the compiled gradient (2 evaluations per
-    coordinate: no second-order program to compile). Eigenvalues are floored at 1e-8 of
-    the largest so that a flat (prior-dominated) or slightly non-convex direction still
-    gives a usable matrix; None if a gradient is not finite. Used as NUTS' initial inverse
-    mass matrix: with identity scaling the early warmup runs at the step size of the
-    best-constrained coordinate and fills trees of depth 8.
+    Eigenvalues are floored at `floor` (no direction wider than twice the unit prior scale
+    of the sampling coordinates), so a flat, prior-dominated or slightly non-convex
+    direction still gives a usable matrix. None if `H` is missing.
     """
-    import jax.numpy as jnp
-
-    keys = sorted(x)
-    x0 = np.array([float(x[k]) for k in keys])
-
-    def grad_at(vec):
-        _, g = value_and_grad({k: jnp.asarray(vec[i]) for i, k in enumerate(keys)})
-        return np.array([float(g[k]) for k in keys])
-
-    n = len(keys)
-    H = np.empty((n, n))
-    for i in range(n):
-        e = np.zeros(n)
-        e[i] = h
-        H[:, i] = (grad_at(x0 + e) - grad_at(x0 - e)) / (2 * h)
-    if not np.all(np.isfinite(H)):
+    if H is None:
         return None
-    H = 0.5 * (H + H.T)
     lam, V = np.linalg.eigh(H)
-    if lam[-1] <= 0:
-        return None
-    lam = np.maximum(lam, 1e-8 * lam[-1])
-    return (V / lam) @ V.T
+    return (V / np.maximum(lam, floor)) @ V.T
+
+
+def _laplace(ckpt: dict) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Latent names, MAP point and Cholesky factor of the Laplace covariance (or a small
+    multiple of the identity where the Hessian was not usable)."""
+    keys = sorted(ckpt["init"])
+    x_map = np.array([float(ckpt["init"][k]) for k in keys])
+    cov = ckpt.get("laplace_cov")
+    L = np.linalg.cholesky(cov) if cov is not None else 0.01 * np.eye(len(keys))
+    return keys, x_map, L
+
+
+def _starting_points(obj: Objective, x_map: np.ndarray, L: np.ndarray, key, chains: int,
+                     tries: int = 20) -> np.ndarray:
+    """Independent draws of the Laplace approximation (whitened), one per chain, so that
+    r-hat can see disagreement between chains. A draw where the potential or its gradient
+    is not finite (e.g. the solve fails there) is pulled halfway to the MAP point and
+    tried again: a chain started at zero density would never move."""
+    import jax
+
+    w = np.array(jax.random.normal(key, (chains, len(x_map))))
+    for c in range(chains):
+        for _ in range(tries):
+            v, g = obj(x_map + L @ w[c])
+            if np.isfinite(v) and np.all(np.isfinite(g)):
+                break
+            w[c] *= 0.5
+    return w
+
+
+def _whitening(keys: list[str], x_map: np.ndarray, L: np.ndarray):
+    """`w -> {key: x_map + L w}` for a trailing axis of `w` (jax or numpy arrays)."""
+
+    def to_latent(w, xp=None):
+        import jax.numpy as jnp
+
+        xp = jnp if xp is None else xp
+        x = xp.asarray(x_map) + w @ xp.asarray(L).T
+        return {k: x[..., i] for i, k in enumerate(keys)}
+
+    return to_latent
 
 
 def _job_hash(job: Job) -> str:
@@ -186,41 +301,46 @@ def run_job(job: Job, progress: bool = True) -> Path:
     ckpt = None
     if ckpt_path.exists():
         ckpt = pickle.loads(ckpt_path.read_bytes())
-        if ckpt.get("hash") != jhash:
+        if ckpt.get("hash") != jhash or ckpt.get("version") != CHECKPOINT_VERSION:
             ckpt = None
     t0 = time.perf_counter()
     key = jax.random.PRNGKey(job.seed)
     k_map, k_mcmc, k_pp = jax.random.split(key, 3)
     potential = make_potential(prob.spec, prob.base, prob.groups, prob.obs)
-    map_steps = int(job.sampler.get("map_steps", 300))
+    map_steps = int(job.sampler.get("map_steps", 100))
     if ckpt is None:
         if progress:
-            print(f"[{job.name}] MAP initialisation ({map_steps} Adam steps)", flush=True)
-        init, map_pot, value_and_grad = _map_init(prob, potential, map_steps)
-        cov = laplace_covariance(value_and_grad, init)
+            print(f"[{job.name}] MAP: prior screening, {map_steps} Adam steps and Newton from "
+                  "the best starts", flush=True)
+        obj = Objective(potential, latent_keys(prob))
+        starts = prior_draws(prob, obj.keys, int(job.sampler.get("map_starts", 64)), job.seed)
+        x_map, map_pot, H = find_map(obj, starts, map_steps)
+        cov = laplace_covariance(H)
         if progress:
-            print(f"[{job.name}] MAP potential {map_pot:.2f}; Laplace mass matrix "
+            print(f"[{job.name}] MAP potential {map_pot:.2f}; Laplace covariance "
                   + ("used" if cov is not None else "not usable (identity)"), flush=True)
-        ckpt = {"hash": jhash, "init": jax.device_get(init), "map_potential": map_pot,
+        ckpt = {"hash": jhash, "version": CHECKPOINT_VERSION,
+                "init": dict(zip(obj.keys, x_map, strict=True)), "map_potential": map_pot,
                 "laplace_cov": cov, "state": None, "samples": [], "extra": [], "drawn": 0,
                 "elapsed": 0.0}
-    kernel = NUTS(potential_fn=potential, dense_mass=True,
-                  inverse_mass_matrix=(None if ckpt.get("laplace_cov") is None
-                                       else jnp.asarray(ckpt["laplace_cov"])),
+        _, x_map, L = _laplace(ckpt)
+        ckpt["init_w"] = _starting_points(obj, x_map, L, k_map, job.chains)
+    # NUTS runs in whitened coordinates w, x = x_map + L w with L L^T the Laplace covariance:
+    # the posterior is then near a standard normal, and NumPyro's mass-matrix regularisation
+    # (shrinkage towards 1e-3 I) no longer swamps tightly constrained, correlated directions,
+    # which otherwise forced small steps and trees of depth 8 in the early warmup
+    to_latent = _whitening(*_laplace(ckpt))
+    kernel = NUTS(potential_fn=lambda w: potential(to_latent(w)), dense_mass=True,
                   target_accept_prob=float(job.sampler.get("target_accept", 0.8)),
                   max_tree_depth=int(job.sampler.get("max_tree_depth", 8)))
-    # chains start from draws of the Laplace approximation (else near the MAP point), so
-    # that r-hat can see disagreement between them
-    keys = sorted(ckpt["init"])
-    jitter = np.asarray(jax.random.normal(k_map, (job.chains, len(keys))))
-    cov = ckpt.get("laplace_cov")
-    jitter = jitter @ np.linalg.cholesky(cov).T if cov is not None else 0.01 * jitter
-    init = {k: jnp.asarray(ckpt["init"][k]) + jitter[:, i] for i, k in enumerate(keys)}
+    init = jnp.asarray(ckpt["init_w"])
     chunk = int(job.sampler.get("chunk", max(50, job.samples // 4)))
     fields = ("diverging", "energy", "num_steps")
     # one MCMC object: its compiled sampler is reused for every chunk
+    # one chain per core where XLA sees several (the CLI arranges it), else vectorised
+    method = "parallel" if 1 < job.chains <= jax.local_device_count() else "vectorized"
     mcmc = MCMC(kernel, num_warmup=job.warmup, num_samples=chunk, num_chains=job.chains,
-                chain_method="vectorized", progress_bar=progress)
+                chain_method=method, progress_bar=progress)
     if ckpt["state"] is None:
         if progress:
             print(f"[{job.name}] NUTS warmup: {job.chains} chains x {job.warmup}", flush=True)
@@ -245,8 +365,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
         t0 = time.perf_counter()
         ckpt_path.write_bytes(pickle.dumps(ckpt))
     sampling_s = ckpt["elapsed"]
-    samples = {k: np.concatenate([s[k] for s in ckpt["samples"]], axis=1)
-               for k in ckpt["samples"][0]}
+    samples = to_latent(np.concatenate(ckpt["samples"], axis=1), np)
     extra = {k: np.concatenate([s[k] for s in ckpt["extra"]], axis=1)
              for k in ckpt["extra"][0]}
     from .report import write_outputs

@@ -21,7 +21,7 @@ TEST_KEYS = {"file", "kind", "p0_kpa", "e0", "rho_s", "axial_rate", "strain", "d
              "name"}
 PARAM_KEYS = {"free", "fixed", "priors"}
 SAMPLER_KEYS = {"chains", "warmup", "samples", "seed", "map_steps", "target_accept",
-                "max_tree_depth", "chunk"}
+                "max_tree_depth", "chunk", "map_starts"}
 
 
 @dataclass
