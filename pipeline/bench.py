@@ -173,4 +173,13 @@ def run_infer(args) -> int:
           f"{diag['ess_bulk_min'] / wall:.2f} ESS/s over the wall time")
     print(f"  verdict              {diag['verdict']}"
           + (f" ({'; '.join(diag['failed'])})" if diag["failed"] else ""))
+    truth_path = job.path.parent / "truth.json"
+    if truth_path.is_file():  # synthetic job: is the truth inside the 94 % HDI?
+        truth = json.loads(truth_path.read_text())["parameters"]
+        fitted = json.loads((out / "params_fitted.json").read_text())
+        for n, v in fitted["parameters"].items():
+            lo, hi = v["hdi94"]
+            inside = "inside" if lo <= truth[n] <= hi else "OUTSIDE"
+            flag = "" if v["constrained_by_data"] else " (prior-dominated)"
+            print(f"  truth {n:8s} {truth[n]:.4g} {inside} 94% HDI [{lo:.4g}, {hi:.4g}]{flag}")
     return 0

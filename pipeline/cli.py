@@ -104,10 +104,11 @@ def cmd_infer(args) -> int:
     print(f"[{job.name}] verdict {diag['verdict'].upper()}"
           + (f" ({'; '.join(diag['failed'])})" if diag["failed"] else "")
           + f" in {time.perf_counter() - t0:.0f} s; wrote {out}/")
-    for n, v in fitted["parameters"].items():
+    for n, v in {**fitted["parameters"], **fitted.get("derived", {})}.items():
         flag = "" if v["constrained_by_data"] else "  (prior-dominated)"
+        what = f"  = {v['definition']}" if "definition" in v else ""
         print(f"  {n:8s} median {v['median']:.4g}  94% HDI [{v['hdi94'][0]:.4g}, "
-              f"{v['hdi94'][1]:.4g}] {v['unit']}{flag}")
+              f"{v['hdi94'][1]:.4g}] {v['unit']}{flag}{what}")
     return 0
 
 

@@ -356,7 +356,8 @@ def run_job(job: Job, progress: bool = True) -> Path:
         if progress:
             print(f"[{job.name}] NUTS draws {ckpt['drawn'] + 1}-{ckpt['drawn'] + mcmc.num_samples}"
                   f" of {job.samples}", flush=True)
-        mcmc.run(ckpt["state"].rng_key, extra_fields=fields)
+        # init_params only sets the kernel up on a resumed run; the state comes from ckpt
+        mcmc.run(ckpt["state"].rng_key, extra_fields=fields, init_params=init)
         ckpt["samples"].append(jax.device_get(mcmc.get_samples(group_by_chain=True)))
         ckpt["extra"].append(jax.device_get(mcmc.get_extra_fields(group_by_chain=True)))
         ckpt["state"] = jax.device_get(mcmc.last_state)

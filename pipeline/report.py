@@ -116,6 +116,17 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
             "posterior_to_prior_width": width_ratio,
             "constrained_by_data": bool(width_ratio < 0.5),
         }
+        if coordinate(n, prob.spec.free) == "K":
+            # the data constrain K, not B0: B0's marginal inherits the prior of 1 - alpha
+            fitted["parameters"][n]["constrained_by_data"] = False
+            fitted["parameters"][n]["note"] = "only K = B0 (1-alpha)^(5/2) is identified"
+            k = np.exp(z)
+            fitted["derived"] = {"K": {
+                "definition": "B0 (1-alpha)^(5/2)", "median": float(np.median(k)),
+                "mean": float(np.mean(k)), "sd": float(np.std(k)),
+                "hdi94": [float(v) for v in np.exp(az.hdi(z, prob=0.94))], "unit": "Pa",
+                "posterior_to_prior_width": width_ratio,
+                "constrained_by_data": bool(width_ratio < 0.5)}}
     for n in ("sigma_q", "sigma_v"):
         x = np.asarray(dt.posterior[n].values).ravel()
         fitted["noise"][n] = {"median": float(np.median(x)),
@@ -228,6 +239,13 @@ def render_html(prob, summ, diag, fitted, figs) -> str:
         f"<td>{summ.loc[n, 'r_hat']:.3f}</td><td>{summ.loc[n, 'ess_bulk']:.0f}</td>"
         f"<td>{'yes' if v['constrained_by_data'] else 'no (prior-dominated)'}</td></tr>"
         for n, v in fitted["parameters"].items())
+    rows += "".join(
+        f"<tr><td>{html.escape(n)} (derived)<br><small>{html.escape(v['definition'])}</small>"
+        f"</td><td>{v['median']:.4g}</td><td>{v['sd']:.3g}</td>"
+        f"<td>[{v['hdi94'][0]:.4g}, {v['hdi94'][1]:.4g}]</td><td>{html.escape(v['unit'])}</td>"
+        f"<td></td><td></td>"
+        f"<td>{'yes' if v['constrained_by_data'] else 'no (prior-dominated)'}</td></tr>"
+        for n, v in fitted.get("derived", {}).items())
     tests = "".join(
         f"<li>{html.escape(t.name)}: {t.kind}, p0 = {t.p0_kpa:g} kPa, e0 = {t.e0:g}, "
         f"strain {t.strain}, file <code>{html.escape(str(t.file))}</code></li>" for t in job.tests)
@@ -253,9 +271,9 @@ Failed checks:</p><ul>{fails}</ul>
 <table><tr><th>parameter</th><th>median</th><th>sd</th><th>94 % HDI</th><th>unit</th>
 <th>r-hat</th><th>ESS bulk</th><th>constrained by the data?</th></tr>{rows}</table>
 <p>"Constrained" means the posterior sd in the sampling coordinate is below half the
-prior's; otherwise the prior dominates and the value is not a finding of the data. Where
-a parameter is sampled as a combination (e.g. K = B0 (1-alpha)^(5/2)), the flag refers
-to that combination.
+prior's; otherwise the prior dominates and the value is not a finding of the data. With
+both B0 and alpha free, element tests see only K = B0 (1-alpha)^(5/2) (the energy is
+homogeneous of degree 5/2 in u): K is the finding, B0 and alpha separately are not.
 Fixed parameters: <code>{html.escape(json.dumps(fitted['fixed']))}</code></p>
 <h2>Tests</h2><ul>{tests}</ul>
 {img}

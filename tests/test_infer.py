@@ -1,10 +1,12 @@
 """A tiny end-to-end calibration: MAP + NUTS + ArviZ outputs, failure handling.
 
-Short chains: the run is expected to FAIL the ESS threshold and must say so; recovery is
-checked on the two well-constrained relaxation parameters only.
+Two free parameters, one curve, 2 chains x 300 + 600: long enough for the verdict to pass
+(ESS >= 400) and the truth to be recovered; the verdict's failure path is tested on its
+own, and the resume path by interrupting a run after its warmup checkpoint.
 """
 
 import json
+import pickle
 import shutil
 from pathlib import Path
 
@@ -37,24 +39,54 @@ B0 = 5.0e9
 alpha = 0.75
 [sampler]
 chains = 2
-warmup = 60
-samples = 60
+warmup = 300
+samples = 600
 seed = 1
-map_steps = 150
-chunk = 30
+map_steps = 50
+map_starts = 16
+chunk = 200
 """
 
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    from pipeline.infer import run_job
+    """The tiny job, interrupted after its first chunk of draws and then rerun: the rerun
+    must resume from the checkpoint (no new MAP search, no new warmup)."""
+    from numpyro.infer import MCMC
+
+    import pipeline.infer as infer
     from pipeline.job import load_job
 
     tmp = tmp_path_factory.mktemp("infer")
     shutil.copy(BUNDLED / "drained_200kpa.csv", tmp)
     (tmp / "job.toml").write_text(JOB.format(out=tmp / "out"))
     job = load_job(tmp / "job.toml")
-    return job, run_job(job, progress=False)
+    calls = {"run": 0}
+    real_run = MCMC.run
+
+    def run_then_interrupt(self, *args, **kwargs):
+        calls["run"] += 1
+        if calls["run"] == 3:  # NumPyro's warmup is call 1, the first chunk of draws call 2
+            raise KeyboardInterrupt
+        return real_run(self, *args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(MCMC, "run", run_then_interrupt)
+        with pytest.raises(KeyboardInterrupt):
+            infer.run_job(job, progress=False)
+    partial = tmp / "out.partial"
+    ckpt = pickle.loads((partial / "checkpoint.pkl").read_bytes())
+    assert ckpt["drawn"] == 200 and ckpt["state"] is not None
+    assert not (tmp / "out").exists()
+
+    def no_second_search(*args, **kwargs):
+        raise AssertionError("a resumed run must not search the MAP point again")
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(infer, "find_map", no_second_search)
+        mp.setattr(MCMC, "warmup", no_second_search)
+        out = infer.run_job(job, progress=False)
+    return job, out
 
 
 def test_outputs_are_complete_and_round_trip(tiny_run):
@@ -67,8 +99,8 @@ def test_outputs_are_complete_and_round_trip(tiny_run):
     for group in ("posterior", "sample_stats", "log_likelihood", "observed_data",
                   "posterior_predictive"):
         assert group in dt.children, group
-    assert dt.posterior["lambda"].shape == (2, 60)
-    assert dt.log_likelihood["q_0"].shape == (2, 60, 11)
+    assert dt.posterior["lambda"].shape == (2, 600)
+    assert dt.log_likelihood["q_0"].shape == (2, 600, 11)
     summ = pd.read_csv(out / "summary.csv", index_col=0)
     assert list(summ.index) == ["lambda", "lambda1"]
     for col in ("mean", "sd", "r_hat", "ess_bulk", "ess_tail", "hdi94_lb", "hdi94_ub"):
@@ -79,12 +111,24 @@ def test_outputs_are_complete_and_round_trip(tiny_run):
     assert np.isfinite(loo.elpd)
 
 
-def test_verdict_reports_failed_thresholds(tiny_run):
+def test_run_passes_its_diagnostics(tiny_run):
     _, out = tiny_run
     diag = json.loads((out / "diagnostics.json").read_text())
-    assert diag["ess_bulk_min"] < 400  # 120 draws cannot reach it
-    assert diag["verdict"] == "fail"
-    assert any("ess_bulk" in f for f in diag["failed"])
+    assert diag["verdict"] == "pass", diag["failed"]
+    assert diag["rhat_max"] <= 1.01 and diag["ess_bulk_min"] >= 400
+    assert diag["divergences"] == 0
+
+
+def test_verdict_names_each_failed_threshold():
+    from pipeline.infer import verdict
+
+    assert verdict(1.005, 450.0, 0, 0)["verdict"] == "pass"
+    bad = verdict(1.2, 120.0, 3, 0)
+    assert bad["verdict"] == "fail" and len(bad["failed"]) == 3
+    assert any("r_hat" in f for f in bad["failed"])
+    assert any("ess_bulk" in f for f in bad["failed"])
+    assert any("divergent" in f for f in bad["failed"])
+    assert verdict(float("nan"), 500.0, 0, 0)["verdict"] == "fail"  # NaN r-hat is no pass
 
 
 def test_truth_inside_the_94_percent_interval(tiny_run):
