@@ -6,6 +6,15 @@ choices), `scenes` (element tests as data), `control` (unknown rates), `integrat
 (the driver).
 """
 
+import os
+
+# Equinox-based solvers (lineax inside optimistix's implicit adjoint of diffrax's
+# Kvaerno5) raise a runtime error from inside `jit` when a linear solve goes non-finite
+# (found by `gsh bench stability`, case fast_loading). With "nan" they return NaN
+# instead, which the Result's status and the likelihood's -inf then handle. Read when
+# equinox is first imported, so it must be set before.
+os.environ.setdefault("EQX_ON_ERROR", "nan")
+
 import jax
 
 jax.config.update("jax_enable_x64", True)

@@ -282,7 +282,10 @@ def simulate(p: Params, scene: Scene, solver: SolverConfig | None = None) -> Res
             controller = diffrax.ConstantStepSize()
             max_steps = (n - 1) * solver.substeps + 1
         else:
-            dt0 = None
+            # a given first step, 1/100 of an output interval (the controller adapts it):
+            # diffrax's automatic initial step gave NaN gradients (not the values) for
+            # dynamic T_g at axial rates >= 0.3/s (gsh bench stability, fast_loading)
+            dt0 = scene.t_end / ((n - 1) * 100)
             controller = diffrax.PIDController(rtol=solver.rtol, atol=solver.atol)
             max_steps = solver.max_steps
         sol = diffrax.diffeqsolve(

@@ -66,6 +66,11 @@ def _scipy_curve(method, rtol, p, scene):
 def run(args) -> int:
     if args.which == "infer":
         return run_infer(args)
+    if args.which == "stability":
+        from . import stability
+
+        print("gsh bench stability" + (" (small cases)" if args.quick else ""))
+        return stability.run(args.out, small=args.quick)
     try:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
         pinned = "pinned to one core"

@@ -36,9 +36,19 @@ def test_gradient_matches_central_differences(params, case):
     loss = curve_loss(scene, solver, params)
     x = jnp.zeros(len(NAMES))
     g = np.asarray(jax.grad(loss)(x))
-    h = 1e-5
     f = jax.jit(loss)
-    fd = np.array([(f(x.at[i].set(h)) - f(x.at[i].set(-h))) / (2 * h) for i in range(len(NAMES))])
+
+    def central(h):
+        return np.array([(f(x.at[i].set(h)) - f(x.at[i].set(-h))) / (2 * h)
+                         for i in range(len(NAMES))])
+
+    if solver.fixed:
+        fd = central(1e-5)
+    else:
+        # adaptive solvers: the accepted step sequence changes with the parameters, which
+        # puts noise of ~1e-9 absolute on the loss, too much for h = 1e-5; Richardson's
+        # extrapolation of h = 2e-3 and 1e-3 has truncation error O(h^4) instead
+        fd = (4 * central(1e-3) - central(2e-3)) / 3
     assert np.all(np.abs(fd) > 1e-3)  # every parameter matters for this loss
     np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6 * np.max(np.abs(fd)))
 

@@ -1,0 +1,27 @@
+"""Stiff and extreme cases (small versions of `gsh bench stability`): nothing non-finite
+leaves the integrator unflagged, and where the physics fixes the outcome, the status is
+the expected one."""
+
+import pytest
+
+from pipeline.stability import cases, run_case
+
+CASES = {c.name: c for c in cases()}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_no_unflagged_nonfinite(name):
+    row = run_case(CASES[name], small=True, repeats=1)
+    assert row["outputs_finite_at_valid"], row
+    if row["status"] == "ok":
+        assert row["gradient_finite"], row
+        assert row["valid_points"] == row["points"]
+    else:  # a flagged curve says where it ends
+        assert row["valid_points"] < row["points"], row
+    assert row["as_expected"], row
+
+
+def test_stiff_cases_span_the_requested_range():
+    ratios = [run_case(CASES[n], small=True, repeats=1)["stiffness_ratio"]
+              for n in ("stiff_Tg_b0_1e-01", "stiff_Tg_b0_1e-05")]
+    assert ratios[0] >= 1e3 and ratios[1] >= 1e7, ratios
