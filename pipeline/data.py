@@ -24,7 +24,7 @@ def engineering_to_natural(eps_eng: np.ndarray) -> np.ndarray:
     return -np.log1p(-np.asarray(eps_eng, dtype=float))
 
 
-def validate_curve(df: pd.DataFrame, source: str) -> pd.DataFrame:
+def validate_curve(df: pd.DataFrame, source: str, first_row: int = 2) -> pd.DataFrame:
     """Check the schema; returns the curve with float columns. `UserError` names the problem."""
     for col in REQUIRED:
         if col not in df.columns:
@@ -35,8 +35,8 @@ def validate_curve(df: pd.DataFrame, source: str) -> pd.DataFrame:
         vals = pd.to_numeric(df[col], errors="coerce")
         bad = np.flatnonzero(~np.isfinite(vals.to_numpy(dtype=float)))
         if bad.size:
-            raise UserError(f"{source}: column '{col}' row {bad[0] + 2}: not a finite number "
-                            f"({df[col].iloc[bad[0]]!r})")
+            raise UserError(f"{source}: column '{col}' row {bad[0] + first_row}: not a finite "
+                            f"number ({df[col].iloc[bad[0]]!r})")
         out[col] = vals.astype(float)
     if len(out) < 3:
         raise UserError(f"{source}: only {len(out)} rows; a curve needs at least 3")
@@ -44,8 +44,8 @@ def validate_curve(df: pd.DataFrame, source: str) -> pd.DataFrame:
     steps = np.diff(mag)
     back = np.flatnonzero(steps <= 0)
     if back.size:
-        raise UserError(f"{source}: column 'eps_a' row {back[0] + 3}: axial strain not "
-                        "increasing (monotonic tests need a strictly increasing |eps_a|)")
+        raise UserError(f"{source}: column 'eps_a' row {back[0] + first_row + 1}: axial strain "
+                        "not increasing (monotonic tests need a strictly increasing |eps_a|)")
     if np.max(mag) > 1.0:
         raise UserError(f"{source}: column 'eps_a' reaches {np.max(mag):g}; strains are "
                         "fractions, not percent")
@@ -55,18 +55,74 @@ def validate_curve(df: pd.DataFrame, source: str) -> pd.DataFrame:
     return out.reset_index(drop=True)
 
 
-def load_curve_csv(path: str | Path, strain: str = "natural") -> pd.DataFrame:
-    """A curve from CSV, validated; engineering strains converted to natural ones."""
+HDF5_SUFFIXES = (".h5", ".hdf5")
+
+
+def write_curves_hdf5(path: str | Path, curves: dict[str, tuple[pd.DataFrame, dict]]) -> None:
+    """An HDF5 store of many tests: one group per test, named by the test.
+
+    Layout: `/<test>/<column>` 1-D float64 datasets (`eps_a`, `eps_v`, `q_kpa`, optional
+    `p_kpa`, `e`); the group's attributes hold the test's metadata (e.g. `kind`,
+    `p0_kpa`, `e0`, `rho_s`, `axial_rate`, `strain`, `provenance`). Written atomically.
+    """
+    import h5py
+
+    from .io import atomic_write
+
+    def write(tmp: Path) -> None:
+        with h5py.File(tmp, "w") as f:
+            for name, (df, meta) in curves.items():
+                g = f.create_group(name)
+                for col in df.columns:
+                    g.create_dataset(col, data=df[col].to_numpy(float))
+                for k, v in meta.items():
+                    g.attrs[k] = v
+
+    atomic_write(Path(path), write)
+
+
+def read_hdf5_metadata(path: str | Path) -> dict[str, dict]:
+    """Test name -> metadata attributes of every group in an HDF5 store."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        return {name: {k: (v.item() if hasattr(v, "item") else v) for k, v in g.attrs.items()}
+                for name, g in f.items()}
+
+
+def _read_hdf5_curve(path: Path, group: str | None) -> pd.DataFrame:
+    import h5py
+
+    if not group:
+        raise UserError(f"{path}: an HDF5 store needs the test's group name ('group')")
+    try:
+        with h5py.File(path, "r") as f:
+            if group not in f:
+                raise UserError(f"{path}: no group '{group}' (has: {', '.join(f.keys())})")
+            g = f[group]
+            return pd.DataFrame({k: np.asarray(g[k], float) for k in g.keys()})
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read HDF5 ({exc})") from None
+
+
+def load_curve(path: str | Path, strain: str = "natural", group: str | None = None
+               ) -> pd.DataFrame:
+    """A curve from CSV or from a group of an HDF5 store, validated; engineering strains
+    converted to natural ones. Errors name the file (and group), column and row."""
     path = Path(path)
     if not path.is_file():
         raise UserError(f"{path}: file not found")
     if strain not in ("natural", "engineering"):
         raise UserError(f"{path}: strain must be 'natural' or 'engineering', got {strain!r}")
-    try:
-        df = pd.read_csv(path, comment="#")
-    except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
-        raise UserError(f"{path}: cannot parse CSV ({exc})") from None
-    df = validate_curve(df, str(path))
+    if path.suffix.lower() in HDF5_SUFFIXES:
+        # rows of a dataset counted from 1 (a CSV's from 2, after its header)
+        df = validate_curve(_read_hdf5_curve(path, group), f"{path}:{group}", first_row=1)
+    else:
+        try:
+            df = pd.read_csv(path, comment="#")
+        except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
+            raise UserError(f"{path}: cannot parse CSV ({exc})") from None
+        df = validate_curve(df, str(path))
     if strain == "engineering":
         df["eps_a"] = engineering_to_natural(df.eps_a)
         df["eps_v"] = engineering_to_natural(df.eps_v)

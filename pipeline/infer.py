@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .data import load_curve_csv, resample
+from .data import load_curve, resample
 from .io import UserError, atomic_write
 from .job import Job
 
@@ -80,7 +80,7 @@ def build_problem(job: Job) -> Problem:
     spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise)
     scenes, data, curves = [], [], []
     for t in job.tests:
-        df = load_curve_csv(t.file, t.strain)
+        df = load_curve(t.file, t.strain, t.group)
         curves.append(df)
         r = resample(df, job.points)
         scene = models.make_scene(t.kind, t.p0_kpa, t.e0, rho_s=t.rho_s,

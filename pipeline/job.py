@@ -17,7 +17,7 @@ from models.variants import VARIANTS
 from .io import UserError, read_text
 
 JOB_KEYS = {"name", "model", "output", "points", "noise", "description"}
-TEST_KEYS = {"file", "kind", "p0_kpa", "e0", "rho_s", "axial_rate", "strain", "direction",
+TEST_KEYS = {"file", "group", "kind", "p0_kpa", "e0", "rho_s", "axial_rate", "strain", "direction",
              "name"}
 PARAM_KEYS = {"free", "fixed", "priors"}
 SAMPLER_KEYS = {"chains", "warmup", "samples", "seed", "map_steps", "target_accept",
@@ -37,6 +37,7 @@ class TestSpec:
     strain: str = "natural"
     direction: str = "compression"
     name: str = ""
+    group: str | None = None  # the test's group in an HDF5 store (file *.h5, *.hdf5)
 
 
 @dataclass
@@ -134,7 +135,7 @@ def load_job(path: str | Path, output: str | Path | None = None) -> Job:
             rho_s=_num(path, f"{where}.rho_s", t.get("rho_s", 2650.0)),
             axial_rate=_num(path, f"{where}.axial_rate", t.get("axial_rate", 1e-5)),
             strain=t.get("strain", "natural"), direction=t.get("direction", "compression"),
-            name=t.get("name", f.stem)))
+            name=t.get("name", t.get("group", f.stem)), group=t.get("group")))
     prm = doc["params"]
     _check_keys("params", prm, PARAM_KEYS, path)
     free = prm.get("free", [])

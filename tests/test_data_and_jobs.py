@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.data import engineering_to_natural, load_curve_csv, resample
+from pipeline.data import engineering_to_natural, load_curve, resample
 from pipeline.io import UserError
 from pipeline.job import load_job
 
@@ -19,7 +19,7 @@ def csv(tmp_path, df, name="c.csv"):
 
 
 def test_engineering_strain_is_converted(tmp_path):
-    df = load_curve_csv(csv(tmp_path, GOOD), strain="engineering")
+    df = load_curve(csv(tmp_path, GOOD), strain="engineering")
     np.testing.assert_allclose(df.eps_a, -np.log(1 - GOOD.eps_a))
     np.testing.assert_allclose(engineering_to_natural([0.1]), [0.1053605156578263])
 
@@ -35,7 +35,7 @@ def test_engineering_strain_is_converted(tmp_path):
 def test_validation_names_file_column_row(tmp_path, change, needle):
     path = csv(tmp_path, change(GOOD.copy()))
     with pytest.raises(UserError, match=needle) as err:
-        load_curve_csv(path)
+        load_curve(path)
     assert str(path) in str(err.value)
 
 
@@ -90,3 +90,41 @@ def test_job_paths_are_relative_to_the_job(tmp_path):
     job = load_job(path)
     assert job.tests[0].file == tmp_path / "c.csv"
     assert job.free == ["B0", "alpha"] and job.fixed == {"xi": 1.6} and job.chains == 2
+
+
+def test_hdf5_store_round_trip_and_errors(tmp_path):
+    from pipeline.data import read_hdf5_metadata, write_curves_hdf5
+
+    df = load_curve(csv(tmp_path, GOOD))
+    meta = {"kind": "drained_triaxial", "p0_kpa": 100.0, "e0": 0.8, "provenance": "test"}
+    store = tmp_path / "tests.h5"
+    write_curves_hdf5(store, {"T1": (df, meta), "T2": (df * 2, {**meta, "p0_kpa": 200.0})})
+    back = load_curve(store, group="T2")
+    np.testing.assert_array_equal(back.q_kpa.to_numpy(), 2 * df.q_kpa.to_numpy())
+    md = read_hdf5_metadata(store)
+    assert md["T2"]["p0_kpa"] == 200.0 and md["T1"]["kind"] == "drained_triaxial"
+    with pytest.raises(UserError, match="no group 'T3'"):
+        load_curve(store, group="T3")
+    with pytest.raises(UserError, match="needs the test's group"):
+        load_curve(store)
+    bad = df.copy()
+    bad.loc[2, "q_kpa"] = np.nan
+    write_curves_hdf5(tmp_path / "bad.h5", {"T1": (bad, meta)})
+    with pytest.raises(UserError, match=r"bad.h5:T1: column 'q_kpa' row 3"):
+        load_curve(tmp_path / "bad.h5", group="T1")
+
+
+def test_job_reads_a_test_from_an_hdf5_store(tmp_path):
+    from pipeline.data import write_curves_hdf5
+    from pipeline.infer import build_problem
+
+    df = load_curve(csv(tmp_path, GOOD))
+    write_curves_hdf5(tmp_path / "store.h5", {"T1": (df, {"kind": "drained_triaxial"})})
+    (tmp_path / "job.toml").write_text(
+        '[job]\nname = "h5"\nmodel = "seed"\noutput = "out"\npoints = 7\n'
+        '[[tests]]\nfile = "store.h5"\ngroup = "T1"\nkind = "drained_triaxial"\n'
+        'p0_kpa = 100.0\ne0 = 0.8\n[params]\nfree = ["lambda"]\n')
+    prob = build_problem(load_job(tmp_path / "job.toml"))
+    assert prob.job.tests[0].name == "T1"
+    np.testing.assert_allclose(prob.data[0]["eps_a"][-1], GOOD.eps_a.iloc[-1])
+    assert len(prob.data[0]["q_kpa"]) == 7
