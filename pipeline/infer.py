@@ -148,11 +148,11 @@ def prior_draws(prob: Problem, keys: list[str], n: int, seed: int) -> np.ndarray
     for j, k in enumerate(keys):
         if k.startswith("z_"):
             x[:, j] = loc[k] + scale[k] * rng.standard_normal(n)
-        else:  # half-normal noise scales, sampled as logs
+            x[0, j] = loc[k]
+        else:  # half-normal noise scales, sampled as logs; row 0 at the prior scale
             s0 = spec.sigma_q_kpa if k == "log_sigma_q" else spec.sigma_v
             x[:, j] = np.log(s0 * np.abs(rng.standard_normal(n)) + 1e-12)
-        x[0, j] = loc[k] if k.startswith("z_") else np.log(
-            spec.sigma_q_kpa if k == "log_sigma_q" else spec.sigma_v)
+            x[0, j] = np.log(s0)
     return x
 
 
@@ -171,8 +171,7 @@ def find_map(obj: Objective, starts: np.ndarray, adam_steps: int, keep: int = 4
     order = [i for i in np.argsort(v0) if np.isfinite(v0[i])][:keep]
     if not order:
         return starts[0], np.inf, None
-    best = min((local_map(obj, starts[i], adam_steps) for i in order), key=lambda r: r[1])
-    return best
+    return min((local_map(obj, starts[i], adam_steps) for i in order), key=lambda r: r[1])
 
 
 def local_map(obj: Objective, x: np.ndarray, adam_steps: int, newton_steps: int = 30,
@@ -323,8 +322,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
                 "init": dict(zip(obj.keys, x_map, strict=True)), "map_potential": map_pot,
                 "laplace_cov": cov, "state": None, "samples": [], "extra": [], "drawn": 0,
                 "elapsed": 0.0}
-        _, x_map, L = _laplace(ckpt)
-        ckpt["init_w"] = _starting_points(obj, x_map, L, k_map, job.chains)
+        ckpt["init_w"] = _starting_points(obj, *_laplace(ckpt)[1:], k_map, job.chains)
     # NUTS runs in whitened coordinates w, x = x_map + L w with L L^T the Laplace covariance:
     # the posterior is then near a standard normal, and NumPyro's mass-matrix regularisation
     # (shrinkage towards 1e-3 I) no longer swamps tightly constrained, correlated directions,
