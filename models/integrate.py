@@ -55,7 +55,8 @@ class SolverConfig:
     def __post_init__(self) -> None:
         if self.name not in SOLVERS:
             raise ValueError(f"unknown solver '{self.name}' (choose from {', '.join(SOLVERS)})")
-        if not (0 < self.rtol < 1 and self.atol > 0):
+        traced = not isinstance(self.rtol, int | float)  # a tolerance sweep passes arrays
+        if not traced and not (0 < self.rtol < 1 and self.atol > 0):
             raise ValueError("rtol must be in (0, 1) and atol positive")
         if self.substeps < 1 or self.newton_iters < 1:
             raise ValueError("substeps and newton_iters must be at least 1")

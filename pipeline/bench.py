@@ -71,6 +71,15 @@ def run(args) -> int:
 
         print("gsh bench stability" + (" (small cases)" if args.quick else ""))
         return stability.run(args.out, small=args.quick)
+    if args.which == "accuracy":
+        from . import accuracy
+
+        print("gsh bench accuracy" + (" (quick: two scenes, few settings)" if args.quick else ""))
+        return accuracy.run(args.out, quick=args.quick)
+    if args.which == "sbc":
+        from . import sbc
+
+        return sbc.run(args)
     try:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
         pinned = "pinned to one core"

@@ -166,16 +166,19 @@ def build_parser() -> argparse.ArgumentParser:
     yp.set_defaults(func=cmd_synth)
 
     bp = sub.add_parser("bench", help="benchmarks (print measured figures)")
-    bp.add_argument("which", choices=["forward", "infer", "stability"],
+    bp.add_argument("which", choices=["forward", "infer", "stability", "accuracy", "sbc"],
                     help="forward: speed of the integrator; infer: the bundled calibration; "
-                    "stability: stiff and extreme cases")
+                    "stability: stiff and extreme cases; accuracy: error against run time "
+                    "and the cost of reductions; sbc: simulation-based calibration")
     bp.add_argument("--repeats", type=int, default=20)
     bp.add_argument("--batch", type=int, default=256)
     bp.add_argument("--job", default=None, help="infer: job file (default: the bundled one)")
     bp.add_argument("--output", default=None, help="infer: output folder")
     bp.add_argument("--quick", action="store_true",
-                    help="infer: at most 100 + 100 draws; stability: the small (CI) cases")
-    bp.add_argument("--out", default=None, help="stability: folder for stability.csv")
+                    help="infer: at most 100 + 100 draws; stability, accuracy, sbc: the small "
+                    "(CI) versions")
+    bp.add_argument("--out", default=None,
+                    help="stability, accuracy, sbc: folder for the CSV tables and figures")
     bp.set_defaults(func=cmd_bench)
     return ap
 

@@ -11,11 +11,7 @@ from .io import atomic_write
 
 def plot_curves(curves: dict[str, pd.DataFrame], path: str | Path) -> None:
     """Two panels, `q(eps_a)` and `eps_v(eps_a)`, one line per curve; PNG written atomically."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     for label, df in curves.items():
         a1.plot(100 * df.eps_a, df.q_kpa, label=label)
@@ -25,5 +21,73 @@ def plot_curves(curves: dict[str, pd.DataFrame], path: str | Path) -> None:
     for ax in (a1, a2):
         ax.grid(alpha=0.3)
     a1.legend(fontsize=8)
+    _save(fig, path)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path) -> None:
+    import matplotlib.pyplot as plt
+
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
+
+
+def plot_work_precision(df: pd.DataFrame, path: str | Path) -> None:
+    """Log-log error (`err_norm`, 1 = target) against run time, one panel per scene, one
+    line per (terms, solver); the Pareto front circled, the scene default starred."""
+    plt = _pyplot()
+    scenes = list(dict.fromkeys(df.scene))
+    fig, axes = plt.subplots(1, len(scenes), figsize=(4.2 * len(scenes), 4),
+                             constrained_layout=True, squeeze=False)
+    for ax, sc in zip(axes[0], scenes, strict=True):
+        g = df[(df.scene == sc) & (df.err_norm > 0)]
+        for (terms, solver), h in g.groupby(["terms_name", "solver"], sort=False):
+            h = h.sort_values("time_s")
+            ax.loglog(h.time_s * 1e3, h.err_norm, "-", marker=".", label=f"{terms}, {solver}")
+        front = g[g.pareto].sort_values("time_s")
+        ax.loglog(front.time_s * 1e3, front.err_norm, "o", mfc="none", mec="k", ms=9,
+                  label="Pareto front")
+        d = g[g.is_default]
+        ax.loglog(d.time_s * 1e3, d.err_norm, "*", color="red", ms=14, label="default")
+        ax.axhline(1.0, color="grey", ls="--", lw=1)
+        ax.set(title=sc, xlabel="run time after JIT [ms]",
+               ylabel="error / target (vs full model)")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=6)
+    _save(fig, path)
+
+
+def plot_gradient_precision(df: pd.DataFrame, path: str | Path) -> None:
+    """Relative error of the reverse-mode gradient against its run time."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 4), constrained_layout=True)
+    for (terms, solver), h in df.groupby(["terms_name", "solver"], sort=False):
+        h = h.sort_values("time_s")
+        ax.loglog(h.time_s * 1e3, h.err_grad_rel, "-", marker=".", label=f"{terms}, {solver}")
+    ax.set(title="drained: gradient of a least-squares loss", xlabel="value+gradient time [ms]",
+           ylabel="relative gradient error (same terms, tight reference)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    _save(fig, path)
+
+
+def plot_validity(df: pd.DataFrame, path: str | Path) -> None:
+    """Error of each reduction against the full model over the axial strain rate."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 4), constrained_layout=True)
+    for red, h in df.groupby("reduction", sort=False):
+        ax.loglog(h.axial_rate, h.err_norm, "-o", label=red)
+    ax.axhline(1.0, color="grey", ls="--", lw=1, label="target")
+    ax.set(title="drained triaxial: reductions vs full model", xlabel="axial rate [1/s]",
+           ylabel="error / target")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    _save(fig, path)
