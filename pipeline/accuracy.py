@@ -347,7 +347,7 @@ def validity(runner: Runner, quick: bool, log=print) -> list[dict]:
     """Errors of each reduction against the full model over axial strain rates (drained)."""
     rows = []
     for rate in (RATES[:1] + RATES[-1:]) if quick else RATES:
-        scene, ref, _ = reference(runner, "drained", axial_rate=rate)
+        _, ref, _ = reference(runner, "drained", axial_rate=rate)
         for rname, terms in single_reductions("drained_triaxial").items():
             s = build_scene("drained", terms, axial_rate=rate)
             res, _ = runner(s, _tight(rname, terms))
@@ -415,6 +415,7 @@ def gradient_precision(params, quick: bool, log=print) -> list[dict]:
     from models.integrate import simulate
 
     names = ("B0", "lambda_", "lambda1")
+    x0 = jnp.zeros(3)
     rows = []
     for terms_name, terms in term_settings("drained_triaxial").items():
         scene = build_scene("drained", terms)
@@ -422,15 +423,14 @@ def gradient_precision(params, quick: bool, log=print) -> list[dict]:
         def make(solver, substeps, scene=scene):
             base = models.SolverConfig(solver, substeps=substeps)
 
-            def loss(x, rtol):
+            def loss(x, tol):
                 p = params._replace(**{n: getattr(params, n) * jnp.exp(x[i])
                                        for i, n in enumerate(names)})
-                r = simulate.__wrapped__(p, scene, replace(base, rtol=rtol, atol=rtol * 1e-3))
+                r = simulate.__wrapped__(p, scene, replace(base, rtol=tol, atol=tol * 1e-3))
                 return jnp.sum((r.q / 1e5) ** 2) + jnp.sum((100 * r.eps_v) ** 2)
 
             return jax.jit(jax.value_and_grad(loss))
 
-        x0 = jnp.zeros(3)
         tight = "kvaerno5" if terms.dynamic else "tsit5"
         g_ref = np.asarray(make(tight, 1)(x0, jnp.asarray(REF_RTOL))[1])
         for s in _settings_for(terms_name, terms, quick):
@@ -439,7 +439,7 @@ def gradient_precision(params, quick: bool, log=print) -> list[dict]:
             f = make(s.solver, s.substeps)
             rtol = jnp.asarray(s.rtol)
             _, g = jax.block_until_ready(f(x0, rtol))
-            t = _median_time(lambda f=f, rtol=rtol: jax.block_until_ready(f(x0, rtol)))
+            t = _median_time(lambda f=f, tol=rtol: jax.block_until_ready(f(x0, tol)))
             g = np.asarray(g)
             err = float(np.linalg.norm(g - g_ref) / np.linalg.norm(g_ref))
             rows.append({"scene": "drained", "model_terms": scene.terms.label(),
@@ -486,8 +486,9 @@ def run(out_dir: str | None, quick: bool = False, log=print) -> int:
     if out_dir:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        tables = {"work_precision.csv": wp, "reductions.csv": red, "validity.csv": val, "validity_b0.csv": b0v,
-                  "gradient_precision.csv": grad, "recommended.csv": rec}
+        tables = {"work_precision.csv": wp, "reductions.csv": red, "validity.csv": val,
+                  "validity_b0.csv": b0v, "gradient_precision.csv": grad,
+                  "recommended.csv": rec}
         if len(cap):
             tables["cap_reduction.csv"] = cap
         for fname, df in tables.items():
