@@ -277,7 +277,7 @@ def simulate(p: Params, scene: Scene, solver: SolverConfig | None = None) -> Res
         method = diffrax.Kvaerno5() if solver.implicit else diffrax.Tsit5()
         if solver.fixed:
             # no step rejection: the implicit stages' Newton needs its own tolerances
-            method = diffrax.Kvaerno5(root_finder=diffrax.VeryChord(
+            method = diffrax.Kvaerno5(root_finder=optimistix.Newton(
                 rtol=solver.rtol, atol=solver.atol, norm=optimistix.max_norm))
             dt0 = scene.t_end / ((n - 1) * solver.substeps)
             controller = diffrax.ConstantStepSize()

@@ -36,7 +36,7 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
-from .integrate import default_solver, simulate
+from .integrate import SolverConfig, default_solver, simulate
 from .params import REGISTRY, Params, field_of
 from .scenes import Scene
 from .status import Status
@@ -89,6 +89,7 @@ class ModelSpec:
     student_df: float = 4.0
     sigma_q_kpa: float = 10.0  # half-normal scale of the q noise
     sigma_v: float = 0.005  # half-normal scale of the eps_v noise
+    solver: tuple[tuple[str, object], ...] = ()  # overrides of each scene's default solver
 
     def __post_init__(self) -> None:
         for name in self.free:
@@ -96,6 +97,11 @@ class ModelSpec:
                 raise ValueError(f"unknown free parameter '{name}'")
         if self.noise not in ("gaussian", "student"):
             raise ValueError(f"noise must be 'gaussian' or 'student', got {self.noise!r}")
+
+
+def solver_for(spec: ModelSpec, scene: Scene) -> SolverConfig:
+    """The scene's default solver with the spec's overrides (e.g. `(("name", "tsit5"),)`)."""
+    return replace(default_solver(scene), **dict(spec.solver))
 
 
 def default_priors(free: Sequence[str], values: dict[str, float],
@@ -168,7 +174,7 @@ def gsh_model(
     sigma_v = numpyro.sample("sigma_v", dist.HalfNormal(spec.sigma_v))
     n_failed = jnp.zeros((), jnp.int32)
     for g, (scene, _) in enumerate(groups):
-        solver = default_solver(scene)
+        solver = solver_for(spec, scene)
         res = jax.vmap(lambda s: simulate(p, s, solver))(scene)  # noqa: B023
         ok = res.status == Status.OK
         n_failed = n_failed + jnp.sum(~ok)
@@ -220,7 +226,7 @@ def curves(spec: ModelSpec, base: Params, groups, latent: dict[str, jax.Array]):
     p = with_values(base, constrain(spec, {n: latent[f"z_{n}"] for n in spec.free}, base))
     out = []
     for scene, _ in groups:
-        solver = default_solver(scene)
+        solver = solver_for(spec, scene)
         res = jax.vmap(lambda s: simulate(p, s, solver))(scene)  # noqa: B023
         valid = res.valid & (res.status == Status.OK)[:, None]
         out.append((jnp.where(valid, res.q / 1e3, 0.0), jnp.where(valid, res.eps_v, 0.0),

@@ -159,6 +159,72 @@ def run(args) -> int:
     return 0
 
 
+INFER_SWEEP = (  # (label, solver overrides, draws per chain)
+    ("rk4 x1", {"name": "rk4", "substeps": 1}, 100),
+    ("rk4 x1", {"name": "rk4", "substeps": 1}, 500),
+    ("rk4 default", {}, 100),
+    ("rk4 default", {}, 500),
+    ("tsit5 1e-4", {"name": "tsit5", "rtol": 1e-4}, 500),
+)
+
+
+def infer_sweep(args) -> int:
+    """Posterior error and width against wall time over solver settings and draw counts,
+    on a synthetic job with known truth (`truth.json` beside the job)."""
+    import json
+    import tempfile
+    from pathlib import Path
+
+    import arviz as az
+    import pandas as pd
+
+    from .cli import DEFAULT_JOB
+    from .infer import run_job
+    from .io import atomic_write
+    from .job import load_job
+
+    path = Path(args.job or DEFAULT_JOB)
+    truth = json.loads((path.parent / "truth.json").read_text())["parameters"]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (label, solver, draws) in enumerate(INFER_SWEEP):
+            job = load_job(path, output=Path(tmp) / f"run{i}")
+            job.solver = dict(solver)
+            job.sampler.update(samples=draws)
+            t0 = time.perf_counter()
+            out = run_job(job, progress=False)
+            wall = time.perf_counter() - t0
+            diag = json.loads((out / "diagnostics.json").read_text())
+            post = az.from_netcdf(str(out / "posterior.nc")).posterior
+            values = {n: post[n].values.ravel() for n in job.free}
+            if "B0" in values and "alpha" in values:
+                values["K"] = values["B0"] * (1 - values["alpha"]) ** 2.5
+                truth["K"] = truth["B0"] * (1 - truth["alpha"]) ** 2.5
+            for n, x in values.items():
+                lo, hi = az.hdi(x, hdi_prob=0.94)
+                rows.append({"setting": label, "draws_per_chain": draws, "param": n,
+                             "truth": truth[n], "mean": float(x.mean()),
+                             "rel_error_mean": abs(float(x.mean()) - truth[n]) / abs(truth[n]),
+                             "rel_width_hdi94": float(hi - lo) / abs(truth[n]),
+                             "truth_in_hdi94": bool(lo <= truth[n] <= hi),
+                             "wall_s": wall, "verdict": diag["verdict"],
+                             "ess_bulk_min": diag["ess_bulk_min"]})
+            print(f"  {label:12s} {draws:4d} draws/chain: {wall:6.1f} s, verdict "
+                  f"{diag['verdict']}; " + ", ".join(
+                      f"{r['param']} err {r['rel_error_mean']:.1e} width "
+                      f"{r['rel_width_hdi94']:.1e}" for r in rows[-len(values):]), flush=True)
+    df = pd.DataFrame(rows)
+    if args.out:
+        from .plots import plot_inference_cost
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write(out / "inference_cost.csv", lambda tmp: df.to_csv(tmp, index=False))
+        plot_inference_cost(df, out / "inference_cost.png")
+        print(f"  wrote inference_cost.csv and inference_cost.png to {out}/")
+    return 0
+
+
 def run_infer(args) -> int:
     """Wall time, gradient evaluations and ESS per second of the bundled calibration job."""
     import json
@@ -169,6 +235,9 @@ def run_infer(args) -> int:
     from .infer import run_job
     from .job import load_job
 
+    if args.sweep:
+        print("gsh bench infer --sweep: posterior error and width against wall time")
+        return infer_sweep(args)
     job = load_job(args.job or DEFAULT_JOB, output=args.output)
     if args.quick:
         job.sampler.update(warmup=min(job.warmup, 100), samples=min(job.samples, 100))

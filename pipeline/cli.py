@@ -171,12 +171,18 @@ def build_parser() -> argparse.ArgumentParser:
                     "stability: stiff and extreme cases; accuracy: error against run time "
                     "and the cost of reductions; sbc: simulation-based calibration")
     bp.add_argument("--repeats", type=int, default=20)
+    bp.add_argument("--reps", type=int, default=None,
+                    help="sbc: replications (default 100, quick 6)")
+    bp.add_argument("--seed", type=int, default=0, help="sbc: seed of the prior draws")
     bp.add_argument("--batch", type=int, default=256)
     bp.add_argument("--job", default=None, help="infer: job file (default: the bundled one)")
     bp.add_argument("--output", default=None, help="infer: output folder")
     bp.add_argument("--quick", action="store_true",
                     help="infer: at most 100 + 100 draws; stability, accuracy, sbc: the small "
                     "(CI) versions")
+    bp.add_argument("--sweep", action="store_true",
+                    help="infer: posterior error and width against wall time over solver "
+                    "settings and draw counts (writes inference_cost.csv to --out)")
     bp.add_argument("--out", default=None,
                     help="stability, accuracy, sbc: folder for the CSV tables and figures")
     bp.set_defaults(func=cmd_bench)

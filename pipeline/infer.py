@@ -53,7 +53,7 @@ class Problem:
 
 def build_problem(job: Job) -> Problem:
     import models
-    from models.likelihood import ModelSpec, Prior, stack_scenes, to_coordinate
+    from models.likelihood import ModelSpec, Prior, solver_for, stack_scenes, to_coordinate
     from models.params import ParamError, has_cap, make_params
     from models.scenes import check_initial_state
 
@@ -77,7 +77,11 @@ def build_problem(job: Job) -> Problem:
     values = base.to_dict()
     priors = {n: Prior(to_coordinate(n, values[n], job.free, values),
                        float(job.priors.get(n, {}).get("scale", 1.0))) for n in job.free}
-    spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise)
+    overrides = dict(job.solver)
+    if "rtol" in overrides:
+        overrides["atol"] = overrides["rtol"] * 1e-3
+    spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise,
+                     solver=tuple(sorted(overrides.items())))
     scenes, data, curves = [], [], []
     for t in job.tests:
         df = load_curve(t.file, t.strain, t.group)
@@ -90,6 +94,7 @@ def build_problem(job: Job) -> Problem:
                                                 cap=has_cap({**job.fixed, **job.priors})))
         try:
             check_initial_state(base, scene)
+            models.integrate.check_solver(scene, solver_for(spec, scene))
         except ValueError as exc:
             raise UserError(f"{job.path}: test '{t.name}': {exc}") from None
         scenes.append(scene)
@@ -277,7 +282,10 @@ def _whitening(keys: list[str], x_map: np.ndarray, L: np.ndarray):
 
 
 def _job_hash(job: Job) -> str:
+    """The job file, its data and the settings changed in memory (`--quick`, benchmarks):
+    a checkpoint of another setting is not resumed."""
     h = hashlib.sha256(job.path.read_bytes())
+    h.update(repr((sorted(job.sampler.items()), sorted(job.solver.items()))).encode())
     for t in job.tests:
         h.update(Path(t.file).read_bytes())
     return h.hexdigest()[:16]

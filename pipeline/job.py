@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from models.integrate import SOLVERS
 from models.params import REGISTRY
 from models.scenes import KINDS
 from models.variants import VARIANTS
@@ -22,6 +23,7 @@ TEST_KEYS = {"file", "group", "kind", "p0_kpa", "e0", "rho_s", "axial_rate", "st
 PARAM_KEYS = {"free", "fixed", "priors"}
 SAMPLER_KEYS = {"chains", "warmup", "samples", "seed", "map_steps", "target_accept",
                 "max_tree_depth", "chunk", "map_starts"}
+SOLVER_KEYS = {"name", "rtol", "substeps"}
 
 
 @dataclass
@@ -53,6 +55,7 @@ class Job:
     points: int = 41
     noise: str = "gaussian"
     sampler: dict[str, Any] = field(default_factory=dict)
+    solver: dict[str, Any] = field(default_factory=dict)  # overrides of the scene defaults
 
     @property
     def chains(self) -> int:
@@ -95,7 +98,7 @@ def load_job(path: str | Path, output: str | Path | None = None) -> Job:
         doc = tomllib.loads(read_text(path))
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{path}: malformed TOML ({exc})") from None
-    _check_keys("top level", doc, {"job", "tests", "params", "sampler"}, path)
+    _check_keys("top level", doc, {"job", "tests", "params", "sampler", "solver"}, path)
     for key in ("job", "tests", "params"):
         if key not in doc:
             raise UserError(f"{path}: missing [{key}]" if key != "tests"
@@ -160,7 +163,17 @@ def load_job(path: str | Path, output: str | Path | None = None) -> Job:
     for key in ("chains", "warmup", "samples"):
         if key in sampler and (not isinstance(sampler[key], int) or sampler[key] < 1):
             raise UserError(f"{path}: key 'sampler.{key}' must be a positive integer")
+    solver = doc.get("solver", {})
+    _check_keys("solver", solver, SOLVER_KEYS, path)
+    if "name" in solver and solver["name"] not in SOLVERS:
+        raise UserError(f"{path}: key 'solver.name' = {solver['name']!r} is not one of "
+                        f"{', '.join(SOLVERS)}")
+    if "rtol" in solver and not 0 < _num(path, "solver.rtol", solver["rtol"]) < 1:
+        raise UserError(f"{path}: key 'solver.rtol' must lie in (0, 1)")
+    if "substeps" in solver and (not isinstance(solver["substeps"], int)
+                                 or solver["substeps"] < 1):
+        raise UserError(f"{path}: key 'solver.substeps' must be a positive integer")
     out = Path(output) if output else Path(j.get("output", f"runs/{j.get('name', path.stem)}"))
     return Job(path=path, name=j.get("name", path.stem), model=model, output=out,
                tests=tests, free=list(free), fixed={k: float(v) for k, v in fixed.items()},
-               priors=priors, points=points, noise=noise, sampler=sampler)
+               priors=priors, points=points, noise=noise, sampler=sampler, solver=solver)

@@ -91,3 +91,24 @@ def plot_validity(df: pd.DataFrame, path: str | Path) -> None:
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     _save(fig, path)
+
+
+def plot_inference_cost(df: pd.DataFrame, path: str | Path) -> None:
+    """Posterior-mean error and 94 % HDI width (relative to the truth) against wall time."""
+    plt = _pyplot()
+    params = list(dict.fromkeys(df.param))
+    fig, axes = plt.subplots(2, len(params), figsize=(3.2 * len(params), 5.5),
+                             constrained_layout=True, squeeze=False)
+    for j, name in enumerate(params):
+        g = df[df.param == name]
+        for (setting, draws), h in g.groupby(["setting", "draws_per_chain"], sort=False):
+            lbl = f"{setting}, {draws} draws"
+            mk = "o" if h.truth_in_hdi94.all() else "x"
+            axes[0][j].loglog(h.wall_s, h.rel_error_mean, mk, label=lbl)
+            axes[1][j].loglog(h.wall_s, h.rel_width_hdi94, mk, label=lbl)
+        axes[0][j].set(title=name, ylabel="|mean - truth| / truth")
+        axes[1][j].set(xlabel="wall time [s]", ylabel="94 % HDI width / truth")
+        for ax in (axes[0][j], axes[1][j]):
+            ax.grid(alpha=0.3, which="both")
+    axes[0][0].legend(fontsize=6, title="x: truth outside HDI", title_fontsize=6)
+    _save(fig, path)

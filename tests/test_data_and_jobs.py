@@ -74,6 +74,10 @@ chains = 2
     ("chains = 2", "chains = 0", "sampler.chains"),
     ("chains = 2", "chainz = 2", "sampler.chainz"),
     ('name = "t"', 'name = "t', "malformed TOML"),
+    ("chains = 2", 'chains = 2\n[solver]\nname = "euler"', "solver.name"),
+    ("chains = 2", "chains = 2\n[solver]\nrtol = 2.0", "solver.rtol"),
+    ("chains = 2", "chains = 2\n[solver]\nsubsteps = 0", "solver.substeps"),
+    ("chains = 2", "chains = 2\n[solver]\natol = 1e-9", "solver.atol"),
 ])
 def test_job_errors_name_the_key(tmp_path, old, new, needle):
     csv(tmp_path, GOOD)
@@ -90,6 +94,21 @@ def test_job_paths_are_relative_to_the_job(tmp_path):
     job = load_job(path)
     assert job.tests[0].file == tmp_path / "c.csv"
     assert job.free == ["B0", "alpha"] and job.fixed == {"xi": 1.6} and job.chains == 2
+
+
+def test_job_solver_overrides_reach_the_likelihood(tmp_path):
+    from models.likelihood import solver_for
+    from pipeline.infer import build_problem
+
+    csv(tmp_path, GOOD)
+    path = tmp_path / "job.toml"
+    path.write_text(JOB + '[solver]\nname = "tsit5"\nrtol = 1e-5\n')
+    prob = build_problem(load_job(path))
+    cfg = solver_for(prob.spec, prob.scenes[0])
+    assert (cfg.name, cfg.rtol, cfg.atol) == ("tsit5", 1e-5, 1e-8)
+    path.write_text(JOB)  # no overrides: the scene's default solver
+    prob = build_problem(load_job(path))
+    assert solver_for(prob.spec, prob.scenes[0]).name == "rk4"
 
 
 def test_hdf5_store_round_trip_and_errors(tmp_path):

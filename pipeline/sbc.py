@@ -1,0 +1,198 @@
+"""`gsh bench sbc`: simulation-based calibration of the GSH likelihood and NUTS.
+
+Each replication draws parameters and noise scales from the prior, simulates a noisy
+drained triaxial curve with the package's own likelihood model (`gsh_model` with no
+data), and samples the posterior with NUTS. If the inference is calibrated, the rank of
+the truth among `L` (thinned) posterior draws is uniform on `0..L` and the central 50 %
+and 94 % intervals cover the truth in 50 % and 94 % of the replications (Talts et al.
+2018). Replications whose drawn truth does not simulate (status not ok) are counted and
+skipped; none are dropped for any other reason.
+
+The model is compiled once: NumPyro's `jit_model_args` makes the data an argument.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+FREE = ("B0", "lambda")
+PRIOR_SCALE = 0.3  # in log coordinates: a factor 1.35
+SIGMA_Q_KPA = 5.0  # half-normal prior scale of the q noise [kPa]
+SIGMA_V = 1e-3  # half-normal prior scale of the eps_v noise
+
+
+def problem(points: int = 21):
+    """The SBC problem: one drained test (100 kPa, e0 0.8, to 10 %), free B0 and lambda."""
+    import models
+    from models.likelihood import ModelSpec, default_priors, stack_scenes
+
+    scene = models.make_scene("drained_triaxial", 100.0, 0.8, eps_a_max=0.1, n=points)
+    base = models.default_params()
+    priors = default_priors(FREE, base.to_dict(), dict.fromkeys(FREE, PRIOR_SCALE))
+    spec = ModelSpec(free=FREE, priors=priors, sigma_q_kpa=SIGMA_Q_KPA, sigma_v=SIGMA_V)
+    return spec, base, stack_scenes([scene])
+
+
+def ranks(truth: np.ndarray, draws: np.ndarray) -> np.ndarray:
+    """Rank of each truth among its posterior draws: `truth` (R,), `draws` (R, L) ->
+    integers in `0..L` (ties, of probability zero for continuous draws, count half)."""
+    below = np.sum(draws < truth[:, None], axis=1)
+    ties = np.sum(draws == truth[:, None], axis=1)
+    return below + ties // 2
+
+
+def covered(truth: np.ndarray, draws: np.ndarray, level: float) -> np.ndarray:
+    """Whether each truth lies in the central `level` interval of its draws."""
+    lo, hi = np.quantile(draws, [(1 - level) / 2, (1 + level) / 2], axis=1)
+    return (truth >= lo) & (truth <= hi)
+
+
+def uniformity_pvalue(r: np.ndarray, L: int, bins: int) -> float:
+    """Chi-square test of uniform ranks on `0..L` in `bins` equal bins (needs L+1 % bins
+    == 0)."""
+    from scipy.stats import chi2
+
+    counts = np.bincount(r * bins // (L + 1), minlength=bins)
+    expected = len(r) / bins
+    stat = float(np.sum((counts - expected) ** 2 / expected))
+    return float(chi2.sf(stat, bins - 1))
+
+
+def simulate_truths(reps: int, seed: int, points: int = 21) -> dict[str, np.ndarray]:
+    """Prior draws of the latent sites and the noisy observations they generate."""
+    import jax
+    from numpyro.infer import Predictive
+
+    from models.likelihood import gsh_model
+
+    spec, base, groups = problem(points)
+    pred = Predictive(gsh_model, num_samples=reps)(jax.random.PRNGKey(seed), spec, base,
+                                                  groups, None)
+    return {k: np.asarray(v) for k, v in pred.items()}
+
+
+def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
+            points: int = 21, log=print):
+    """The replications; returns (per-replication rows, summary rows, ranks by name)."""
+    import jax
+    import jax.numpy as jnp
+    from numpyro.infer import MCMC, NUTS, init_to_median
+
+    from models.likelihood import gsh_model
+
+    spec, base, groups = problem(points)
+    truths = simulate_truths(reps, seed, points)
+
+    def model(data):
+        gsh_model(spec, base, groups, data)
+
+    mcmc = MCMC(NUTS(model, init_strategy=init_to_median, target_accept_prob=0.9),
+                num_warmup=warmup, num_samples=samples, num_chains=1, thinning=thin,
+                jit_model_args=True, progress_bar=False)
+    names = [*FREE, "sigma_q", "sigma_v"]
+    L = samples // thin - 1  # L + 1 = samples/thin has divisors, for equal rank bins
+    rows, skipped = [], 0
+    by_name: dict[str, list] = {n: [] for n in names}
+    truth_of: dict[str, list] = {n: [] for n in names}
+    for i in range(reps):
+        if int(truths["n_failed"][i]) > 0:
+            skipped += 1
+            continue
+        data = [{"q_kpa": jnp.asarray(truths["q_0"][i]),
+                 "eps_v": jnp.asarray(truths["eps_v_0"][i])}]
+        t0 = time.perf_counter()
+        mcmc.run(jax.random.PRNGKey(10_000 + i), data)
+        wall = time.perf_counter() - t0
+        post = mcmc.get_samples()
+        div = int(np.sum(np.asarray(mcmc.get_extra_fields()["diverging"])))
+        for n in names:
+            d = np.asarray(post[n])[:L]
+            by_name[n].append(d)
+            truth_of[n].append(float(truths[n][i]))
+            r = int(ranks(np.array([truth_of[n][-1]]), d[None, :])[0])
+            rows.append({"rep": i, "param": n, "truth": truth_of[n][-1], "rank": r, "L": L,
+                         "in50": bool(covered(np.array([truth_of[n][-1]]), d[None], 0.5)[0]),
+                         "in94": bool(covered(np.array([truth_of[n][-1]]), d[None], 0.94)[0]),
+                         "divergences": div, "time_s": wall})
+        log(f"  replication {i + 1}/{reps}: {wall:5.1f} s, {div} divergences, ranks "
+            + ", ".join(f"{r['param']} {r['rank']}" for r in rows[-len(names):]), flush=True)
+    summary = []
+    rank_arrays = {}
+    for n in names:
+        t, d = np.array(truth_of[n]), np.array(by_name[n])
+        if len(t) == 0:
+            continue
+        r = ranks(t, d)
+        rank_arrays[n] = r
+        bins = _bins(L, len(t))
+        summary.append({
+            "param": n, "replications": len(t), "skipped_failed_truth": skipped, "L": L,
+            "coverage50": float(np.mean(covered(t, d, 0.5))),
+            "coverage94": float(np.mean(covered(t, d, 0.94))),
+            "rank_bins": bins,
+            "uniformity_p": uniformity_pvalue(r, L, bins) if bins > 1 else math.nan,
+        })
+    return rows, summary, rank_arrays
+
+
+def _bins(L: int, reps: int) -> int:
+    """The most bins (dividing L+1, at most reps/5 so that each expects 5 counts)."""
+    best = 1
+    for b in range(1, L + 2):
+        if (L + 1) % b == 0 and b <= reps / 5:
+            best = b
+    return best
+
+
+def plot_ranks(rank_arrays: dict, L: int, path: Path) -> None:
+    """Rank histograms with the 99 % band of a uniform histogram (binomial)."""
+    from scipy.stats import binom
+
+    from .plots import _pyplot, _save
+
+    plt = _pyplot()
+    n = len(rank_arrays)
+    fig, axes = plt.subplots(1, n, figsize=(3.4 * n, 3), constrained_layout=True,
+                             squeeze=False)
+    for ax, (name, r) in zip(axes[0], rank_arrays.items(), strict=True):
+        bins = max(_bins(L, len(r)), 1)
+        counts = np.bincount(r * bins // (L + 1), minlength=bins)
+        lo, hi = binom.ppf([0.005, 0.995], len(r), 1 / bins)
+        ax.axhspan(lo, hi, color="grey", alpha=0.25, label="99 % band (uniform)")
+        ax.bar(np.arange(bins), counts, width=0.9)
+        ax.set(title=name, xlabel=f"rank bin (L = {L})", ylabel="replications")
+    axes[0][0].legend(fontsize=7)
+    _save(fig, path)
+
+
+def run(args) -> int:
+    import pandas as pd
+
+    from .io import atomic_write
+
+    quick = args.quick
+    reps = args.reps or (6 if quick else 100)
+    warmup, samples, thin = (150, 150, 3) if quick else (300, 400, 4)
+    print(f"gsh bench sbc: {reps} replications, drained triaxial, free {', '.join(FREE)} "
+          f"(+ noise scales), NUTS {warmup} + {samples} draws thinned by {thin}")
+    t0 = time.perf_counter()
+    rows, summary, rank_arrays = run_sbc(reps, warmup, samples, thin, seed=args.seed)
+    s = pd.DataFrame(summary)
+    print(f"  done in {time.perf_counter() - t0:.0f} s")
+    for _, r in s.iterrows():
+        print(f"  {r.param:8s} coverage 50 % {r.coverage50:.2f}, 94 % {r.coverage94:.2f} "
+              f"({r.replications} replications); rank uniformity p = {r.uniformity_p:.3g} "
+              f"({r.rank_bins} bins)")
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        df = pd.DataFrame(rows)
+        atomic_write(out / "sbc.csv", lambda tmp: df.to_csv(tmp, index=False))
+        atomic_write(out / "sbc_summary.csv", lambda tmp: s.to_csv(tmp, index=False))
+        plot_ranks(rank_arrays, samples // thin - 1, out / "sbc_ranks.png")
+        print(f"  wrote sbc.csv, sbc_summary.csv, sbc_ranks.png to {out}/")
+    return 0

@@ -1,0 +1,52 @@
+"""Simulation-based calibration: the rank statistics against an exact posterior (where
+uniformity is known to hold, and known to fail when the posterior is shifted), and a
+few replications of the GSH problem (what four replications can support)."""
+
+import numpy as np
+
+from pipeline import sbc
+
+
+def _normal_sbc(shift: float, reps: int = 400, L: int = 99, seed: int = 1):
+    """theta ~ N(0,1), y ~ N(theta, 1): posterior N(y/2, 1/2), drawn exactly (+ shift)."""
+    rng = np.random.default_rng(seed)
+    theta = rng.normal(size=reps)
+    y = theta + rng.normal(size=reps)
+    draws = y[:, None] / 2 + shift + np.sqrt(0.5) * rng.normal(size=(reps, L))
+    return theta, draws
+
+
+def test_rank_statistics_on_an_exact_posterior():
+    theta, draws = _normal_sbc(0.0)
+    r = sbc.ranks(theta, draws)
+    assert r.min() >= 0 and r.max() <= 99
+    assert sbc.uniformity_pvalue(r, 99, 10) > 1e-3
+    assert 0.90 <= np.mean(sbc.covered(theta, draws, 0.94)) <= 0.97
+    assert 0.44 <= np.mean(sbc.covered(theta, draws, 0.5)) <= 0.56
+
+
+def test_rank_statistics_detect_a_biased_posterior():
+    theta, draws = _normal_sbc(0.7)  # one posterior sd
+    assert sbc.uniformity_pvalue(sbc.ranks(theta, draws), 99, 10) < 1e-6
+    assert np.mean(sbc.covered(theta, draws, 0.5)) < 0.4
+
+
+def test_bins_divide_the_ranks():
+    assert sbc._bins(99, 50) == 10
+    assert sbc._bins(99, 100) == 20
+    assert sbc._bins(49, 4) == 1
+
+
+def test_small_gsh_sbc():
+    rows, summary, ranks = sbc.run_sbc(reps=4, warmup=100, samples=100, thin=2, seed=3,
+                                       points=11, log=lambda *a, **k: None)
+    L = 100 // 2 - 1
+    assert {s["param"] for s in summary} == {"B0", "lambda", "sigma_q", "sigma_v"}
+    for s in summary:
+        assert s["replications"] + s["skipped_failed_truth"] == 4
+        # 94 % intervals: fewer than 2 of 4 covered has probability < 1e-3 if calibrated
+        assert s["coverage94"] * s["replications"] >= 2
+    for r in ranks.values():
+        assert np.all((r >= 0) & (r <= L))
+    assert len(rows) == 4 * summary[0]["replications"]
+    assert all(row["L"] == L and 0 <= row["rank"] <= L for row in rows)
