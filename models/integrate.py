@@ -179,11 +179,16 @@ def _observe(y, control, p: Params, scene: Scene):
     )
     finite = jnp.all(jnp.isfinite(y)) & jnp.all(jnp.stack([jnp.isfinite(x) for x in out.values()]))
     contact = (Delta > 0) & (rho > p.rho_lp_star) & (rho < p.rho_cp)
-    flags = jnp.stack([~finite, ~contact, min_eig <= 0, rel_step > 1e-6])
+    # compaction (e.g. by many cycles) drives rho to rho_cp asymptotically; B(rho) diverges
+    # there and the state turned non-finite at ~1e-11 (gsh bench stability, cycles_1000)
+    packed = rho >= p.rho_cp * (1.0 - CLOSE_PACKING_TOL)
+    flags = jnp.stack([packed, ~finite, ~contact, min_eig <= 0, rel_step > 1e-6])
     return out, flags
 
 
-_FLAG_STATUS = jnp.array([Status.NONFINITE, Status.LOST_CONTACT, Status.YIELD, Status.CONTROL])
+CLOSE_PACKING_TOL = 1e-10
+_FLAG_STATUS = jnp.array([Status.CLOSE_PACKING, Status.NONFINITE, Status.LOST_CONTACT,
+                          Status.YIELD, Status.CONTROL])
 
 
 def _rk4_scan(field, z0: Array, ts: Array, substeps: int):

@@ -15,6 +15,7 @@ class Status(IntEnum):
     CONTROL = 4  # the unknown rates could not be found (Newton did not converge)
     LOST_CONTACT = 5  # Delta <= 0 or density outside (rho*_lp, rho_cp): grains out of contact
     SOLVER = 6  # any other solver failure
+    CLOSE_PACKING = 7  # density at rho_cp to 1e-10: the seed energy diverges there (den4)
 
     @property
     def message(self) -> str:
@@ -26,4 +27,6 @@ class Status(IntEnum):
             Status.CONTROL: "control equations did not converge",
             Status.LOST_CONTACT: "grains lost contact (Delta <= 0 or density out of range)",
             Status.SOLVER: "solver failure",
+            Status.CLOSE_PACKING: "density reached random close packing rho_cp, where the "
+                                  "elastic energy diverges",
         }[self]

@@ -12,6 +12,7 @@ points are finite, and a curve whose status is ok has a finite gradient.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 
@@ -68,7 +69,7 @@ def cases() -> list[Case]:
              {**DRAINED, "axial_rate": 10.0}, terms={"Tg": "dynamic", "P_T": True,
                                                      "viscous": True},
              small_scene={"eps_a_max": 0.01, "n": 11}),
-        Case("cycles_1000", "1000 stress cycles, dynamic T_g",
+        Case("cycles_1000", "1000 stress cycles, dynamic T_g: compacts to rho_cp",
              {"kind": "cyclic_triaxial", "p0_kpa": 100.0, "e0": 0.8, "q_ampl_kpa": 30.0,
               "frequency": 0.1, "cycles": 1000.0, "n": 8001},
              small_scene={"cycles": 10.0, "n": 81}),
@@ -130,11 +131,65 @@ def run_case(case: Case, small: bool = False, repeats: int = 3) -> dict:
         "case": case.name, "what": case.what, "kind": kind,
         "terms": scene.terms.label() if hasattr(scene.terms, "label") else str(scene.terms),
         "status": status.name.lower(), "reason": status.message,
-        "fail_eps_a": fail_eps, "valid_points": int(valid.sum()), "points": int(valid.size),
+        "fail_eps_a": fail_eps,
+        "fail_time_s": float(res.t[min(int(res.fail_index), scene.n - 1)])
+        if int(res.fail_index) < scene.n else math.nan,
+        "valid_points": int(valid.sum()), "points": int(valid.size),
         "outputs_finite_at_valid": finite_valid, "gradient_finite": grad_finite,
         "unflagged_nonfinite": bool(unflagged), "expected_status": case.expect or "any",
         "as_expected": bool(expected), "time_s": float(np.median(times)),
         "compile_s": compile_s, "stiffness_ratio": _stiffness_ratio(p, scene, Terms),
+    }
+
+
+_FLOAT32 = """
+import json, sys
+import jax
+import models
+jax.config.update("jax_enable_x64", False)  # after models, which turns it on
+import jax.numpy as jnp
+import numpy as np
+spec = json.loads(sys.argv[1])
+kind = spec.pop("kind")
+to32 = lambda t: jax.tree.map(lambda x: jnp.asarray(x, jnp.float32)
+                              if getattr(x, "dtype", None) == jnp.float64 else x, t)
+r = models.simulate(to32(models.default_params()), to32(models.make_scene(kind, **spec)))
+print(json.dumps({"dtype": str(r.q.dtype), "status": int(r.status),
+                  "fail_index": int(r.fail_index), "q": np.asarray(r.q, float).tolist()}))
+"""
+
+
+def float32_row(small: bool = False) -> dict:
+    """The drained case in single precision (a separate process: x64 is process-wide),
+    against double precision: the status and the relative error of `q`."""
+    import json
+    import subprocess
+    import sys
+
+    import models
+
+    sc = {**DRAINED, **({"n": 11, "eps_a_max": 0.01} if small else {})}
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", _FLOAT32, json.dumps(sc)],
+                          capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        return {"case": "float32", "status": "failed", "reason": last, "time_s": wall}
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    spec = dict(sc)
+    ref = models.simulate(models.default_params(), models.make_scene(spec.pop("kind"), **spec))
+    q32, q64 = np.array(out["q"]), np.asarray(ref.q)
+    k = out["fail_index"]
+    status = models.Status(out["status"])
+    err = float(np.max(np.abs(q32[:k] - q64[:k])) / np.max(np.abs(q64))) if k else math.nan
+    return {
+        "case": "float32", "what": "drained case in single precision vs double",
+        "kind": DRAINED["kind"], "status": status.name.lower(), "reason": status.message,
+        "dtype": out["dtype"], "valid_points": k, "points": len(q32),
+        "outputs_finite_at_valid": bool(np.all(np.isfinite(q32[:k]))),
+        "err_q_rel_vs_float64": err, "unflagged_nonfinite": not bool(
+            np.all(np.isfinite(q32[:k]))), "as_expected": True, "time_s": wall,
     }
 
 
@@ -164,12 +219,21 @@ def run(out_dir: str | None, small: bool = False) -> int:
     for case in cases():
         row = run_case(case, small=small)
         rows.append(row)
-        print(f"  {row['case']:28s} {row['status']:12s} fail at eps_a {row['fail_eps_a']:.4g}"
+        where = ("" if row["status"] == "ok" else
+                 f"at point {row['valid_points']}/{row['points']}, t = {row['fail_time_s']:.4g} s"
+                 + (f", eps_a {row['fail_eps_a']:.4g}" if math.isfinite(row["fail_eps_a"])
+                    else ""))
+        print(f"  {row['case']:28s} {row['status']:12s} {where:44s}"
               f"  finite {row['outputs_finite_at_valid']!s:5s} grad finite "
               f"{row['gradient_finite']!s:5s} {row['time_s'] * 1e3:9.1f} ms"
               f"  stiffness {row['stiffness_ratio']:.1e}"
               + ("" if row["as_expected"] else f"  UNEXPECTED (wanted {row['expected_status']})"),
               flush=True)
+    row = float32_row(small)
+    rows.append(row)
+    print(f"  {'float32':28s} {row['status']:12s} q error vs float64 "
+          f"{row.get('err_q_rel_vs_float64', math.nan):.2e} ({row.get('dtype', '?')}), "
+          f"{row['time_s']:.1f} s incl. a fresh process", flush=True)
     df = pd.DataFrame(rows)
     bad = int(df.unflagged_nonfinite.sum())
     print(f"  unflagged non-finite results: {bad}; unexpected statuses: "

@@ -4,7 +4,7 @@ the expected one."""
 
 import pytest
 
-from pipeline.stability import cases, run_case
+from pipeline.stability import cases, float32_row, run_case
 
 CASES = {c.name: c for c in cases()}
 
@@ -25,3 +25,11 @@ def test_stiff_cases_span_the_requested_range():
     ratios = [run_case(CASES[n], small=True, repeats=1)["stiffness_ratio"]
               for n in ("stiff_Tg_b0_1e-01", "stiff_Tg_b0_1e-05")]
     assert ratios[0] >= 1e3 and ratios[1] >= 1e7, ratios
+
+
+def test_float32_is_finite_or_flagged_and_close_to_float64():
+    row = float32_row(small=True)
+    assert row["status"] != "failed", row  # the process ran
+    assert row["dtype"] == "float32" and row["outputs_finite_at_valid"], row
+    if row["status"] == "ok":  # single precision: ~1e-7 per operation, far above 1e-8 here
+        assert 1e-8 < row["err_q_rel_vs_float64"] < 1e-3, row

@@ -23,14 +23,28 @@ def test_yield_is_flagged_with_its_strain(params):
     assert np.max(qp) <= np.sqrt(3 / float(params.xi)) + 1e-9
 
 
-def test_lost_contact_is_flagged(params):
-    """Isotropic compression past rho_cp: the density leaves the range of B1."""
+def test_close_packing_is_flagged(params):
+    """Isotropic compression reaches rho_cp at eps_v = ln(rho_cp/rho0) exactly (strain
+    control prescribes the density), where B(rho) diverges (den4)."""
     scene = models.make_scene("isotropic_compression", 100.0, 0.8, eps_a_max=0.2, n=101)
+    res = models.simulate(params, scene)
+    assert Status(int(res.status)) == Status.CLOSE_PACKING
+    k = int(res.fail_index)
+    eps_v_cp = np.log(float(params.rho_cp) / float(scene.rho0))
+    eps_v = 3 * np.asarray(res.eps_a)  # v = (v_a, v_a, v_a)
+    assert eps_v[k] >= eps_v_cp > eps_v[k - 1]
+    assert np.all(np.isfinite(np.asarray(res.p)[:k]))
+
+
+def test_lost_contact_is_flagged(params):
+    """Isotropic expansion from 100 kPa: Delta reaches 0 (grains out of contact)."""
+    scene = models.make_scene("isotropic_compression", 100.0, 0.8, eps_a_max=0.01, n=101,
+                              direction="extension")
     res = models.simulate(params, scene)
     assert Status(int(res.status)) == Status.LOST_CONTACT
     k = int(res.fail_index)
-    rho = float(scene.rho_s) / (1 + np.asarray(res.e))
-    assert rho[k] >= float(params.rho_cp) > rho[k - 1]
+    assert 1 < k < scene.n
+    assert float(res.p[k - 1]) < 100e3
 
 
 def test_complete_curve_is_ok_and_finite(params):
