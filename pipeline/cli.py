@@ -121,6 +121,21 @@ def cmd_synth(args) -> int:
     return 0
 
 
+def cmd_batch(args) -> int:
+    from .batch import run_batch
+
+    _, rows = run_batch(args.batch, scheduler=args.scheduler, workers=args.workers)
+    return 1 if any(r["state"] == "failed" for r in rows) else 0
+
+
+def cmd_export(args) -> int:
+    from .export import export
+
+    dest = export(args.run, args.format, args.out)
+    print(f"wrote {dest}")
+    return 0
+
+
 def cmd_bench(args) -> int:
     from . import bench
 
@@ -164,6 +179,20 @@ def build_parser() -> argparse.ArgumentParser:
                     help="comma-separated free parameters of the written job")
     yp.add_argument("--model", default="seed", choices=["seed", "alpha1"])
     yp.set_defaults(func=cmd_synth)
+
+    tp = sub.add_parser("batch", help="run many calibration jobs on Dask (local or cluster)")
+    tp.add_argument("batch", help="batch TOML listing job files or inline jobs")
+    tp.add_argument("--scheduler", default=None,
+                    help="address of a running Dask scheduler (default: a LocalCluster)")
+    tp.add_argument("--workers", type=int, default=None,
+                    help="LocalCluster workers (default: batch.workers, else the cores)")
+    tp.set_defaults(func=cmd_batch)
+
+    xp = sub.add_parser("export", help="fitted parameters / posterior for other programs")
+    xp.add_argument("run", help="a run folder of gsh infer (or a batch folder: json, csv)")
+    xp.add_argument("--format", required=True, choices=["json", "csv", "hdf5", "netcdf"])
+    xp.add_argument("--out", default=None, help="output file (default RUN/export.<ext>)")
+    xp.set_defaults(func=cmd_export)
 
     bp = sub.add_parser("bench", help="benchmarks (print measured figures)")
     bp.add_argument("which", choices=["forward", "infer", "stability", "accuracy", "sbc"],

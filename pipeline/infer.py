@@ -284,7 +284,7 @@ def _whitening(keys: list[str], x_map: np.ndarray, L: np.ndarray):
 def _job_hash(job: Job) -> str:
     """The job file, its data and the settings changed in memory (`--quick`, benchmarks):
     a checkpoint of another setting is not resumed."""
-    h = hashlib.sha256(job.path.read_bytes())
+    h = hashlib.sha256(job.source.encode())
     h.update(repr((sorted(job.sampler.items()), sorted(job.solver.items()))).encode())
     for t in job.tests:
         h.update(Path(t.file).read_bytes())

@@ -5,6 +5,7 @@ Every problem raises `UserError` naming the job file and the key.
 
 from __future__ import annotations
 
+import json
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,6 +57,7 @@ class Job:
     noise: str = "gaussian"
     sampler: dict[str, Any] = field(default_factory=dict)
     solver: dict[str, Any] = field(default_factory=dict)  # overrides of the scene defaults
+    source: str = ""  # the parsed document, canonical: what a checkpoint must match
 
     @property
     def chains(self) -> int:
@@ -94,10 +96,18 @@ def _num(path: Path, key: str, value: Any, positive: bool = True) -> float:
 def load_job(path: str | Path, output: str | Path | None = None) -> Job:
     """Parse and check a job file; relative data paths are taken from the job's folder."""
     path = Path(path)
+    text = read_text(path)
     try:
-        doc = tomllib.loads(read_text(path))
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{path}: malformed TOML ({exc})") from None
+    return parse_job(doc, path, output)
+
+
+def parse_job(doc: dict, path: Path, output: str | Path | None = None,
+              base: Path | None = None) -> Job:
+    """Check a parsed job document; `path` names it in errors (a job file, or the batch
+    file holding it inline), `base` resolves relative data paths (default: its folder)."""
     _check_keys("top level", doc, {"job", "tests", "params", "sampler", "solver"}, path)
     for key in ("job", "tests", "params"):
         if key not in doc:
@@ -115,7 +125,7 @@ def load_job(path: str | Path, output: str | Path | None = None) -> Job:
     points = j.get("points", 41)
     if not isinstance(points, int) or points < 5:
         raise UserError(f"{path}: key 'job.points' must be an integer >= 5")
-    base = path.parent
+    base = path.parent if base is None else base
     tests = []
     if not isinstance(doc["tests"], list) or not doc["tests"]:
         raise UserError(f"{path}: [[tests]] must list at least one test")
@@ -176,4 +186,5 @@ def load_job(path: str | Path, output: str | Path | None = None) -> Job:
     out = Path(output) if output else Path(j.get("output", f"runs/{j.get('name', path.stem)}"))
     return Job(path=path, name=j.get("name", path.stem), model=model, output=out,
                tests=tests, free=list(free), fixed={k: float(v) for k, v in fixed.items()},
-               priors=priors, points=points, noise=noise, sampler=sampler, solver=solver)
+               priors=priors, points=points, noise=noise, sampler=sampler, solver=solver,
+               source=json.dumps(doc, sort_keys=True, default=str))
