@@ -167,9 +167,9 @@ def errors(res, ref, kind: str) -> dict:
 
     out = {"err_q_rel": math.nan, "err_p_rel": math.nan, "err_epsv_abs": math.nan,
            "err_epsa_abs": math.nan, "err_norm": math.nan}
-    if int(res.status) != models.Status.OK:
-        return out
     ok = np.asarray(res.valid) & np.asarray(ref.valid)
+    if int(res.status) != models.Status.OK or not ok.any():
+        return out
     norms = []
     for name in ("q", "p", "eps_v", "eps_a"):
         a, b = np.asarray(getattr(res, name))[ok], np.asarray(getattr(ref, name))[ok]
@@ -384,6 +384,7 @@ def cap_reduction(runner: Runner, log=print) -> list[dict]:
     most compressed state of the drained scene: the error is set by `1 - C ~ e^(-2x)`."""
     import jax.numpy as jnp
 
+    import models
     from models.params import make_params
 
     terms = full_terms("drained_triaxial")
@@ -400,7 +401,9 @@ def cap_reduction(runner: Runner, log=print) -> list[dict]:
         ref, _ = runner(cap_scene, Setting("full", cap_scene.terms, "kvaerno5", REF_RTOL),
                         p=p_cap)
         e = errors(res0, ref, "drained_triaxial")
-        rows.append({"scene": "drained", "reduction": "C=1", "cap_distance_widths": x, **e})
+        rows.append({"scene": "drained", "reduction": "C=1", "cap_distance_widths": x, **e,
+                     "status_with_cap": models.Status(int(ref.status)).name.lower(),
+                     "valid_points_with_cap": int(np.sum(np.asarray(ref.valid)))})
         log(f"  C=1 with the cap {x:g} widths away: err_norm {e['err_norm']:.2e}", flush=True)
     return rows
 
@@ -453,12 +456,25 @@ def gradient_precision(params, quick: bool, log=print) -> list[dict]:
 
 
 def run(out_dir: str | None, quick: bool = False, log=print) -> int:
-    """Run the sweeps, print them, write the CSVs and figures to `out_dir`."""
+    """Run the sweeps, print them, write each CSV (and figure) to `out_dir` as soon as its
+    section is done, so that a long run that stops keeps what it measured."""
     import pandas as pd
 
     import models
 
+    from . import plots
     from .io import atomic_write
+
+    out = Path(out_dir) if out_dir else None
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+
+    def save(fname: str, df, plot=None) -> None:
+        if out is not None and len(df):
+            atomic_write(out / fname, lambda tmp: df.to_csv(tmp, index=False))
+            if plot is not None:
+                plot(df, out / fname.replace(".csv", ".png"))
+            log(f"  wrote {out / fname}", flush=True)
 
     p = models.default_params()
     runner = Runner(p)
@@ -466,16 +482,22 @@ def run(out_dir: str | None, quick: bool = False, log=print) -> int:
     log("work-precision (error against the full model, time after JIT):")
     wp = pd.DataFrame(work_precision(runner, names, quick, log))
     wp["pareto"] = pareto(wp)
-    log("reductions (against the full model):")
-    red = pd.DataFrame(reductions(runner, names, quick, log))
-    log("region of validity (drained, against the axial strain rate):")
-    val = pd.DataFrame(validity(runner, quick, log))
-    log("stationary T_g against the heat-capacity scale b0:")
-    b0v = pd.DataFrame(b0_validity(runner, ("drained", "undrained"), quick, log))
-    cap = pd.DataFrame([] if quick else cap_reduction(runner, log))
-    log("reverse-mode gradient (drained):")
-    grad = pd.DataFrame(gradient_precision(p, quick, log))
+    save("work_precision.csv", wp, plots.plot_work_precision)
     rec = recommend(wp)
+    save("recommended.csv", rec)
+    log("reductions (against the full model):")
+    save("reductions.csv", pd.DataFrame(reductions(runner, names, quick, log)))
+    log("region of validity (drained, against the axial strain rate):")
+    save("validity.csv", pd.DataFrame(validity(runner, quick, log)), plots.plot_validity)
+    log("stationary T_g against the heat-capacity scale b0:")
+    save("validity_b0.csv", pd.DataFrame(b0_validity(runner, ("drained", "undrained"),
+                                                     quick, log)))
+    if not quick:
+        log("C = 1 against an illustrative cap:")
+        save("cap_reduction.csv", pd.DataFrame(cap_reduction(runner, log)))
+    log("reverse-mode gradient (drained):")
+    save("gradient_precision.csv", pd.DataFrame(gradient_precision(p, quick, log)),
+         plots.plot_gradient_precision)
     log(f"cheapest setting per scene meeting both targets (solver error <= {TARGET_STRESS_REL:g}"
         f" relative stress, {TARGET_STRAIN_ABS:g} strain; model error <= {MODEL_FACTOR:g} x "
         "those):")
@@ -483,20 +505,4 @@ def run(out_dir: str | None, quick: bool = False, log=print) -> int:
         log(f"  {r.scene:10s} {r.cheapest_meeting_target}: {r.its_time_s * 1e3:.2f} ms, "
             f"err_norm {r.its_err_norm:.2f} | default {r.default}: "
             f"{r.default_time_s * 1e3:.2f} ms, err_norm {r.default_err_norm:.2f}")
-    if out_dir:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        tables = {"work_precision.csv": wp, "reductions.csv": red, "validity.csv": val,
-                  "validity_b0.csv": b0v, "gradient_precision.csv": grad,
-                  "recommended.csv": rec}
-        if len(cap):
-            tables["cap_reduction.csv"] = cap
-        for fname, df in tables.items():
-            atomic_write(out / fname, lambda tmp, df=df: df.to_csv(tmp, index=False))
-        from .plots import plot_gradient_precision, plot_validity, plot_work_precision
-
-        plot_work_precision(wp, out / "work_precision.png")
-        plot_gradient_precision(grad, out / "gradient_precision.png")
-        plot_validity(val, out / "validity.png")
-        log(f"wrote {', '.join(tables)} and figures to {out}/")
     return 0

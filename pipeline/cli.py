@@ -201,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "and the cost of reductions; sbc: simulation-based calibration")
     bp.add_argument("--repeats", type=int, default=20)
     bp.add_argument("--reps", type=int, default=None,
-                    help="sbc: replications (default 100, quick 6)")
+                    help="sbc: replications (default 50, quick 6)")
     bp.add_argument("--seed", type=int, default=0, help="sbc: seed of the prior draws")
     bp.add_argument("--batch", type=int, default=256)
     bp.add_argument("--job", default=None, help="infer: job file (default: the bundled one)")

@@ -340,6 +340,8 @@ def run_job(job: Job, progress: bool = True) -> Path:
                   target_accept_prob=float(job.sampler.get("target_accept", 0.8)),
                   max_tree_depth=int(job.sampler.get("max_tree_depth", 8)))
     init = jnp.asarray(ckpt["init_w"])
+    if job.chains == 1:  # NumPyro takes one chain's initial point without the chain axis
+        init = init[0]
     chunk = int(job.sampler.get("chunk", max(50, job.samples // 4)))
     fields = ("diverging", "energy", "num_steps")
     # one MCMC object: its compiled sampler is reused for every chunk

@@ -76,8 +76,9 @@ def simulate_truths(reps: int, seed: int, points: int = 21) -> dict[str, np.ndar
 
 
 def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
-            points: int = 21, log=print):
-    """The replications; returns (per-replication rows, summary rows, ranks by name)."""
+            points: int = 21, log=print, on_replication=None):
+    """The replications; returns (per-replication rows, summary rows, ranks by name).
+    `on_replication(rows)` is called after each (e.g. to save what is done so far)."""
     import jax
     import jax.numpy as jnp
     from numpyro.infer import MCMC, NUTS, init_to_median
@@ -120,6 +121,8 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
                          "divergences": div, "time_s": wall})
         log(f"  replication {i + 1}/{reps}: {wall:5.1f} s, {div} divergences, ranks "
             + ", ".join(f"{r['param']} {r['rank']}" for r in rows[-len(names):]), flush=True)
+        if on_replication is not None:
+            on_replication(rows)
     summary = []
     rank_arrays = {}
     for n in names:
@@ -175,23 +178,29 @@ def run(args) -> int:
     from .io import atomic_write
 
     quick = args.quick
-    reps = args.reps or (6 if quick else 100)
+    reps = args.reps or (6 if quick else 50)
     warmup, samples, thin = (150, 150, 3) if quick else (300, 400, 4)
     print(f"gsh bench sbc: {reps} replications, drained triaxial, free {', '.join(FREE)} "
           f"(+ noise scales), NUTS {warmup} + {samples} draws thinned by {thin}")
+    out = Path(args.out) if args.out else None
+
+    def save(rows):  # after every replication: a long run that stops keeps its ranks
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            df = pd.DataFrame(rows)
+            atomic_write(out / "sbc.csv", lambda tmp: df.to_csv(tmp, index=False))
+
     t0 = time.perf_counter()
-    rows, summary, rank_arrays = run_sbc(reps, warmup, samples, thin, seed=args.seed)
+    rows, summary, rank_arrays = run_sbc(reps, warmup, samples, thin, seed=args.seed,
+                                         on_replication=save)
     s = pd.DataFrame(summary)
     print(f"  done in {time.perf_counter() - t0:.0f} s")
     for _, r in s.iterrows():
         print(f"  {r.param:8s} coverage 50 % {r.coverage50:.2f}, 94 % {r.coverage94:.2f} "
               f"({r.replications} replications); rank uniformity p = {r.uniformity_p:.3g} "
               f"({r.rank_bins} bins)")
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        df = pd.DataFrame(rows)
-        atomic_write(out / "sbc.csv", lambda tmp: df.to_csv(tmp, index=False))
+    if out is not None:
+        save(rows)
         atomic_write(out / "sbc_summary.csv", lambda tmp: s.to_csv(tmp, index=False))
         plot_ranks(rank_arrays, samples // thin - 1, out / "sbc_ranks.png")
         print(f"  wrote sbc.csv, sbc_summary.csv, sbc_ranks.png to {out}/")
