@@ -65,32 +65,36 @@ def plot_work_precision(df: pd.DataFrame, path: str | Path) -> None:
     _save(fig, path)
 
 
-def plot_gradient_precision(df: pd.DataFrame, path: str | Path) -> None:
-    """Relative error of the reverse-mode gradient against its run time."""
+def _loglog_lines(df: pd.DataFrame, by: list[str], x: str, y: str, path: str | Path,
+                  title: str, xlabel: str, ylabel: str, xscale: float = 1.0,
+                  target: bool = False) -> None:
+    """One log-log line per group of `by`, sorted in `x`; a dashed line at 1 if `target`."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 4), constrained_layout=True)
-    for (terms, solver), h in df.groupby(["terms_name", "solver"], sort=False):
-        h = h.sort_values("time_s")
-        ax.loglog(h.time_s * 1e3, h.err_grad_rel, "-", marker=".", label=f"{terms}, {solver}")
-    ax.set(title="drained: gradient of a least-squares loss", xlabel="value+gradient time [ms]",
-           ylabel="relative gradient error (same terms, tight reference)")
+    for key, h in df.groupby(by, sort=False):
+        h = h.sort_values(x)
+        label = ", ".join(key) if isinstance(key, tuple) else str(key)
+        ax.loglog(h[x] * xscale, h[y], "-", marker="o", ms=3, label=label)
+    if target:
+        ax.axhline(1.0, color="grey", ls="--", lw=1, label="target")
+    ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     _save(fig, path)
+
+
+def plot_gradient_precision(df: pd.DataFrame, path: str | Path) -> None:
+    """Relative error of the reverse-mode gradient against its run time."""
+    _loglog_lines(df, ["terms_name", "solver"], "time_s", "err_grad_rel", path,
+                  "drained: gradient of a least-squares loss", "value+gradient time [ms]",
+                  "relative gradient error (same terms, tight reference)", xscale=1e3)
 
 
 def plot_validity(df: pd.DataFrame, path: str | Path) -> None:
     """Error of each reduction against the full model over the axial strain rate."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.5, 4), constrained_layout=True)
-    for red, h in df.groupby("reduction", sort=False):
-        ax.loglog(h.axial_rate, h.err_norm, "-o", label=red)
-    ax.axhline(1.0, color="grey", ls="--", lw=1, label="target")
-    ax.set(title="drained triaxial: reductions vs full model", xlabel="axial rate [1/s]",
-           ylabel="error / target")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
-    _save(fig, path)
+    _loglog_lines(df, ["reduction"], "axial_rate", "err_norm", path,
+                  "drained triaxial: reductions vs full model", "axial rate [1/s]",
+                  "error / target", target=True)
 
 
 def plot_inference_cost(df: pd.DataFrame, path: str | Path) -> None:

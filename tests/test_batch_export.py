@@ -106,7 +106,8 @@ def batch_run(batch_dir):
     deadline = time.time() + 600
     done = []
     while time.time() < deadline and proc.poll() is None and not done:
-        done = [d.name for d in out.glob("*") if (d / "diagnostics.json").is_file()]
+        done = [d.name for d in out.glob("*")
+                if (d / "diagnostics.json").is_file() and not d.name.endswith(".partial")]
         time.sleep(0.2)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
