@@ -74,10 +74,20 @@ MAX_STRAIN_STEP = 2e-3  # rk4 step in strain: q within ~2e-5 of a tight solution
 
 
 def default_solver(scene: Scene) -> SolverConfig:
-    """The scene's default solver: implicit adaptive for dynamic `T_g`, else RK4 in steps of
-    at most `MAX_STRAIN_STEP` strain (at `Lambda ~ 100` a step relaxes ~10 % of `u*`)."""
+    """The scene's default solver, chosen from `gsh bench accuracy` (reports/accuracy):
+
+    - dynamic `T_g`: Kvaerno5 at rtol 1e-6, the loosest tolerance whose error is within
+      1e-4 (stress) / 1e-5 (strain) on every scene;
+    - stress control in both directions (cycles): Tsit5 at rtol 1e-5, the cheapest within
+      those targets; RK4's warm-started control fails (flagged) where the rates pass
+      through zero at a stress reversal;
+    - otherwise RK4 in steps of at most `MAX_STRAIN_STEP` strain (errors 1e-7 to 1e-5
+      relative in `q`, and its gradient is the exact derivative of the discrete scheme).
+    """
     if scene.terms.dynamic:
         return SolverConfig("kvaerno5", rtol=1e-6, atol=1e-9)
+    if all(scene.unknown):
+        return SolverConfig("tsit5", rtol=1e-5, atol=1e-8)
     return SolverConfig("rk4", substeps=max(1, math.ceil(scene.strain_step / MAX_STRAIN_STEP)))
 
 

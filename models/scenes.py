@@ -44,6 +44,9 @@ DEFAULT_TERMS: dict[str, Terms] = {
     "undrained_triaxial": Terms(Tg="stationary", P_T=False, viscous=False),
     "isotropic_compression": Terms(Tg="stationary", P_T=False, viscous=False),
     "oedometric": Terms(Tg="stationary", P_T=False, viscous=False),
+    # the seed: T_g does not reach its stationary value under small cycles. Measured at
+    # 0.1 Hz and default parameters, stationary T_g is within 7e-5 strain over 3 cycles at
+    # 1/390 of the cost (reports/accuracy); a choice for the user, not the default
     "cyclic_triaxial": Terms(Tg="dynamic", P_T=True, viscous=True),
 }
 
