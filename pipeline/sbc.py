@@ -97,8 +97,6 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
     names = [*FREE, "sigma_q", "sigma_v"]
     L = samples // thin - 1  # L + 1 = samples/thin has divisors, for equal rank bins
     rows, skipped = [], 0
-    by_name: dict[str, list] = {n: [] for n in names}
-    truth_of: dict[str, list] = {n: [] for n in names}
     for i in range(reps):
         if int(truths["n_failed"][i]) > 0:
             skipped += 1
@@ -111,35 +109,39 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
         post = mcmc.get_samples()
         div = int(np.sum(np.asarray(mcmc.get_extra_fields()["diverging"])))
         for n in names:
-            d = np.asarray(post[n])[:L]
-            by_name[n].append(d)
-            truth_of[n].append(float(truths[n][i]))
-            r = int(ranks(np.array([truth_of[n][-1]]), d[None, :])[0])
-            rows.append({"rep": i, "param": n, "truth": truth_of[n][-1], "rank": r, "L": L,
-                         "in50": bool(covered(np.array([truth_of[n][-1]]), d[None], 0.5)[0]),
-                         "in94": bool(covered(np.array([truth_of[n][-1]]), d[None], 0.94)[0]),
+            d = np.asarray(post[n])[None, :L]
+            t = np.array([float(truths[n][i])])
+            rows.append({"rep": i, "param": n, "truth": float(t[0]),
+                         "rank": int(ranks(t, d)[0]), "L": L,
+                         "in50": bool(covered(t, d, 0.5)[0]),
+                         "in94": bool(covered(t, d, 0.94)[0]),
                          "divergences": div, "time_s": wall})
         log(f"  replication {i + 1}/{reps}: {wall:5.1f} s, {div} divergences, ranks "
             + ", ".join(f"{r['param']} {r['rank']}" for r in rows[-len(names):]), flush=True)
         if on_replication is not None:
             on_replication(rows)
-    summary = []
-    rank_arrays = {}
-    for n in names:
-        t, d = np.array(truth_of[n]), np.array(by_name[n])
-        if len(t) == 0:
-            continue
-        r = ranks(t, d)
+    summary, rank_arrays = summarize(rows, skipped)
+    return rows, summary, rank_arrays
+
+
+def summarize(rows: list[dict], skipped: int = 0) -> tuple[list[dict], dict]:
+    """Coverage and rank uniformity per parameter from the per-replication rows (also
+    usable on a saved `sbc.csv` of an unfinished run)."""
+    summary, rank_arrays = [], {}
+    for n in dict.fromkeys(r["param"] for r in rows):
+        mine = [r for r in rows if r["param"] == n]
+        L = int(mine[0]["L"])
+        r = np.array([int(x["rank"]) for x in mine])
         rank_arrays[n] = r
-        bins = _bins(L, len(t))
+        bins = _bins(L, len(r))
         summary.append({
-            "param": n, "replications": len(t), "skipped_failed_truth": skipped, "L": L,
-            "coverage50": float(np.mean(covered(t, d, 0.5))),
-            "coverage94": float(np.mean(covered(t, d, 0.94))),
+            "param": n, "replications": len(r), "skipped_failed_truth": skipped, "L": L,
+            "coverage50": float(np.mean([bool(x["in50"]) for x in mine])),
+            "coverage94": float(np.mean([bool(x["in94"]) for x in mine])),
             "rank_bins": bins,
             "uniformity_p": uniformity_pvalue(r, L, bins) if bins > 1 else math.nan,
         })
-    return rows, summary, rank_arrays
+    return summary, rank_arrays
 
 
 def _bins(L: int, reps: int) -> int:
