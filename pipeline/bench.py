@@ -160,7 +160,6 @@ def run(args) -> int:
 
 
 INFER_SWEEP = (  # (label, solver overrides, draws per chain)
-    ("rk4 x1", {"name": "rk4", "substeps": 1}, 100),
     ("rk4 x1", {"name": "rk4", "substeps": 1}, 500),
     ("rk4 default", {}, 100),
     ("rk4 default", {}, 500),
