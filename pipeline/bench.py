@@ -200,7 +200,7 @@ def infer_sweep(args) -> int:
                 values["K"] = values["B0"] * (1 - values["alpha"]) ** 2.5
                 truth["K"] = truth["B0"] * (1 - truth["alpha"]) ** 2.5
             for n, x in values.items():
-                lo, hi = az.hdi(x, hdi_prob=0.94)
+                lo, hi = az.hdi(x, prob=0.94)
                 rows.append({"setting": label, "draws_per_chain": draws, "param": n,
                              "truth": truth[n], "mean": float(x.mean()),
                              "rel_error_mean": abs(float(x.mean()) - truth[n]) / abs(truth[n]),
