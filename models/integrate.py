@@ -10,7 +10,7 @@ tolerance means the same for every component. Nothing here raises inside `jit`: 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 
 import diffrax
@@ -60,6 +60,11 @@ class SolverConfig:
             raise ValueError("rtol must be in (0, 1) and atol positive")
         if self.substeps < 1 or self.newton_iters < 1:
             raise ValueError("substeps and newton_iters must be at least 1")
+
+    def with_rtol(self, rtol) -> SolverConfig:
+        """The same solver at relative tolerance `rtol` and `atol = rtol / 1000` (the state is
+        scaled to order one); `rtol` may be traced (tolerance sweeps)."""
+        return replace(self, rtol=rtol, atol=rtol * 1e-3)
 
     @property
     def fixed(self) -> bool:

@@ -100,8 +100,12 @@ class ModelSpec:
 
 
 def solver_for(spec: ModelSpec, scene: Scene) -> SolverConfig:
-    """The scene's default solver with the spec's overrides (e.g. `(("name", "tsit5"),)`)."""
-    return replace(default_solver(scene), **dict(spec.solver))
+    """The scene's default solver with the spec's overrides (e.g. `(("name", "tsit5"),)`);
+    an `rtol` sets `atol = rtol/1000` with it."""
+    overrides = dict(spec.solver)
+    rtol = overrides.pop("rtol", None)
+    cfg = replace(default_solver(scene), **overrides)
+    return cfg if rtol is None else cfg.with_rtol(rtol)
 
 
 def default_priors(free: Sequence[str], values: dict[str, float],

@@ -122,6 +122,17 @@ def _median_time(f, budget_s: float = 0.5, min_repeats: int = 3, max_repeats: in
     return statistics.median(times)
 
 
+def traced_tolerance(scene, solver: str, substeps: int):
+    """`f(p, rtol) -> Result` for one solver, the tolerance a traced argument: compiled once
+    for a whole tolerance sweep (the jitted `simulate` takes the solver as static)."""
+    import models
+    from models.integrate import simulate
+
+    base = models.SolverConfig(solver, substeps=substeps)
+    models.integrate.check_solver(scene, base)
+    return lambda p, rtol: simulate.__wrapped__(p, scene, base.with_rtol(rtol))
+
+
 class Runner:
     """Compiled simulations, cached per (scene, terms, solver name, step count); the
     tolerance is an argument so that a tolerance sweep compiles once."""
@@ -133,20 +144,11 @@ class Runner:
     def function(self, scene, solver: str, substeps: int):
         import jax
 
-        import models
-        from models.integrate import simulate
-
         key = (scene.kind, scene.terms, scene.n, solver, substeps)
         if key not in self._cache:
-            base = models.SolverConfig(solver, substeps=substeps)
-            models.integrate.check_solver(scene, base)
-            run = simulate.__wrapped__  # the un-jitted driver: the solver is static there
-
-            def f(p, scene, rtol):
-                cfg = replace(base, rtol=rtol, atol=rtol * 1e-3)
-                return run(p, scene, cfg)
-
-            self._cache[key] = jax.jit(f)
+            # the scene is an argument too: scenes of equal structure share the compilation
+            self._cache[key] = jax.jit(
+                lambda p, sc, rtol: traced_tolerance(sc, solver, substeps)(p, rtol))
         return self._cache[key]
 
     def __call__(self, scene, s: Setting, p=None):
@@ -223,15 +225,19 @@ def _is_default(scene, s: Setting) -> bool:
     return d.substeps == s.substeps if d.fixed else math.isclose(d.rtol, s.rtol)
 
 
+def _step_columns(s: Setting) -> dict:
+    """Solver, and its tolerance (adaptive and implicit) or step count (fixed step)."""
+    fixed = s.solver in ("rk4", "kvaerno5-fixed")
+    return {"solver": s.solver, "rtol": s.rtol if s.solver != "rk4" else math.nan,
+            "substeps": s.substeps if fixed else math.nan}
+
+
 def _row(name, scene, s: Setting, res, t, ref, ref_self) -> dict:
     import models
 
     return {
         "scene": name, "kind": scene.kind, "model_terms": scene.terms.label(),
-        "terms_name": s.terms_name, "solver": s.solver,
-        "rtol": s.rtol if not s.solver == "rk4" else math.nan,
-        "substeps": s.substeps if s.solver in ("rk4", "kvaerno5-fixed") else math.nan,
-        **errors(res, ref, scene.kind),
+        "terms_name": s.terms_name, **_step_columns(s), **errors(res, ref, scene.kind),
         "err_norm_self": errors(res, ref_self, scene.kind)["err_norm"], "time_s": t,
         "status": models.Status(int(res.status)).name.lower(),
         "is_default": _is_default(scene, s),
@@ -414,9 +420,6 @@ def gradient_precision(params, quick: bool, log=print) -> list[dict]:
     import jax
     import jax.numpy as jnp
 
-    import models
-    from models.integrate import simulate
-
     names = ("B0", "lambda_", "lambda1")
     x0 = jnp.zeros(3)
     rows = []
@@ -424,18 +427,18 @@ def gradient_precision(params, quick: bool, log=print) -> list[dict]:
         scene = build_scene("drained", terms)
 
         def make(solver, substeps, scene=scene):
-            base = models.SolverConfig(solver, substeps=substeps)
+            sim = traced_tolerance(scene, solver, substeps)
 
             def loss(x, tol):
                 p = params._replace(**{n: getattr(params, n) * jnp.exp(x[i])
                                        for i, n in enumerate(names)})
-                r = simulate.__wrapped__(p, scene, replace(base, rtol=tol, atol=tol * 1e-3))
+                r = sim(p, tol)
                 return jnp.sum((r.q / 1e5) ** 2) + jnp.sum((100 * r.eps_v) ** 2)
 
             return jax.jit(jax.value_and_grad(loss))
 
-        tight = "kvaerno5" if terms.dynamic else "tsit5"
-        g_ref = np.asarray(make(tight, 1)(x0, jnp.asarray(REF_RTOL))[1])
+        tight = _tight(terms_name, terms)
+        g_ref = np.asarray(make(tight.solver, 1)(x0, jnp.asarray(tight.rtol))[1])
         for s in _settings_for(terms_name, terms, quick):
             if s.solver == "kvaerno5" and not terms.dynamic:
                 continue
@@ -446,10 +449,8 @@ def gradient_precision(params, quick: bool, log=print) -> list[dict]:
             g = np.asarray(g)
             err = float(np.linalg.norm(g - g_ref) / np.linalg.norm(g_ref))
             rows.append({"scene": "drained", "model_terms": scene.terms.label(),
-                         "terms_name": terms_name, "solver": s.solver,
-                         "rtol": s.rtol if s.solver != "rk4" else math.nan,
-                         "substeps": s.substeps if s.solver in ("rk4", "kvaerno5-fixed")
-                         else math.nan, "err_grad_rel": err, "time_s": t})
+                         "terms_name": terms_name, **_step_columns(s),
+                         "err_grad_rel": err, "time_s": t})
             log(f"    gradient {terms_name:8s} {s.solver:14s} err {err:9.2e}  "
                 f"{t * 1e3:9.2f} ms", flush=True)
     return rows

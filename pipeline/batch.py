@@ -26,11 +26,11 @@ is reported in the summary and does not stop the others.
 
 from __future__ import annotations
 
-import os
 import time
 import tomllib
 from pathlib import Path
 
+from . import cpu_cores
 from .io import UserError, atomic_write, read_text
 from .job import Job, load_job, parse_job
 
@@ -118,11 +118,6 @@ def run_one(job: Job) -> dict:
     return row
 
 
-def _cores() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
-        os.cpu_count() or 1)
-
-
 def run_batch(path: str | Path, scheduler: str | None = None, workers: int | None = None,
               log=print) -> tuple[Path, list[dict]]:
     """Run every job of a batch; returns the summary path and its rows."""
@@ -132,7 +127,7 @@ def run_batch(path: str | Path, scheduler: str | None = None, workers: int | Non
     meta, jobs = load_batch(path)
     out = meta["output"]
     out.mkdir(parents=True, exist_ok=True)
-    n = workers or meta.get("workers") or min(_cores(), len(jobs))
+    n = workers or meta.get("workers") or min(cpu_cores(), len(jobs))
     t0 = time.perf_counter()
     cluster = None
     if scheduler:

@@ -181,9 +181,11 @@ def infer_sweep(args) -> int:
     from .infer import run_job
     from .io import atomic_write
     from .job import load_job
+    from .plots import plot_inference_cost
 
     path = Path(args.job or DEFAULT_JOB)
     truth = json.loads((path.parent / "truth.json").read_text())["parameters"]
+    dest = Path(args.out) if args.out else None
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, (label, solver, draws) in enumerate(INFER_SWEEP):
@@ -212,15 +214,14 @@ def infer_sweep(args) -> int:
                   f"{diag['verdict']}; " + ", ".join(
                       f"{r['param']} err {r['rel_error_mean']:.1e} width "
                       f"{r['rel_width_hdi94']:.1e}" for r in rows[-len(values):]), flush=True)
-    df = pd.DataFrame(rows)
-    if args.out:
-        from .plots import plot_inference_cost
-
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write(out / "inference_cost.csv", lambda tmp: df.to_csv(tmp, index=False))
-        plot_inference_cost(df, out / "inference_cost.png")
-        print(f"  wrote inference_cost.csv and inference_cost.png to {out}/")
+            if dest is not None:  # after every setting: a long sweep that stops keeps its rows
+                df = pd.DataFrame(rows)
+                dest.mkdir(parents=True, exist_ok=True)
+                atomic_write(dest / "inference_cost.csv",
+                             lambda t, df=df: df.to_csv(t, index=False))
+                plot_inference_cost(df, dest / "inference_cost.png")
+    if dest is not None:
+        print(f"  wrote inference_cost.csv and inference_cost.png to {dest}/")
     return 0
 
 

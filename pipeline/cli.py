@@ -33,12 +33,12 @@ def _solver(args, scene):
     changes = {}
     if args.solver is not None:
         changes.update(name=args.solver, substeps=auto_substeps.substeps)
-    if args.rtol is not None:
-        changes.update(rtol=args.rtol, atol=args.rtol * 1e-3)
     if args.substeps is not None:
         changes.update(substeps=args.substeps)
     try:
         cfg = replace(cfg, **changes)
+        if args.rtol is not None:
+            cfg = cfg.with_rtol(args.rtol)
         models.integrate.check_solver(scene, cfg)
     except ValueError as exc:
         raise UserError(f"--solver: {exc}") from None
@@ -225,8 +225,9 @@ def _expose_cores() -> None:
 
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in flags and "jax" not in sys.modules:
-        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n or 1}"
+        from . import cpu_cores
+
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={cpu_cores()}"
 
 
 def main(argv: list[str] | None = None) -> int:

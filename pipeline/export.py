@@ -141,10 +141,9 @@ def read_hdf5(path: str | Path) -> dict:
         post = {k: f["posterior"][k][()] for k in f["posterior"]}
         units = {k: f["posterior"][k].attrs["unit"] for k in f["posterior"]}
         s = f["summary"][()]
-        summary = pd.DataFrame({n: (s[n].astype(str) if s.dtype[n].kind in "OSU" else s[n])
-                                for n in s.dtype.names})
-        summary["name"] = [x.decode() if isinstance(x, bytes) else x for x in s["name"]]
-        summary["unit"] = [x.decode() if isinstance(x, bytes) else x for x in s["unit"]]
+        summary = pd.DataFrame({n: s[n] for n in s.dtype.names})
+        for n in ("name", "unit"):  # h5py returns variable-length strings as bytes
+            summary[n] = [x.decode() if isinstance(x, bytes) else x for x in s[n]]
         return {"posterior": post, "units": units, "summary": summary, "attrs": dict(f.attrs)}
 
 

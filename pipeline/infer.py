@@ -77,11 +77,8 @@ def build_problem(job: Job) -> Problem:
     values = base.to_dict()
     priors = {n: Prior(to_coordinate(n, values[n], job.free, values),
                        float(job.priors.get(n, {}).get("scale", 1.0))) for n in job.free}
-    overrides = dict(job.solver)
-    if "rtol" in overrides:
-        overrides["atol"] = overrides["rtol"] * 1e-3
     spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise,
-                     solver=tuple(sorted(overrides.items())))
+                     solver=tuple(sorted(job.solver.items())))
     scenes, data, curves = [], [], []
     for t in job.tests:
         df = load_curve(t.file, t.strain, t.group)

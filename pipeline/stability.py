@@ -175,7 +175,8 @@ def float32_row(small: bool = False) -> dict:
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
-        return {"case": "float32", "status": "failed", "reason": last, "time_s": wall}
+        return {"case": "float32", "status": "failed", "reason": last, "time_s": wall,
+                "unflagged_nonfinite": False, "as_expected": False}
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     spec = dict(sc)
     ref = models.simulate(models.default_params(), models.make_scene(spec.pop("kind"), **spec))
@@ -183,13 +184,13 @@ def float32_row(small: bool = False) -> dict:
     k = out["fail_index"]
     status = models.Status(out["status"])
     err = float(np.max(np.abs(q32[:k] - q64[:k])) / np.max(np.abs(q64))) if k else math.nan
+    finite = bool(np.all(np.isfinite(q32[:k])))
     return {
         "case": "float32", "what": "drained case in single precision vs double",
         "kind": DRAINED["kind"], "status": status.name.lower(), "reason": status.message,
         "dtype": out["dtype"], "valid_points": k, "points": len(q32),
-        "outputs_finite_at_valid": bool(np.all(np.isfinite(q32[:k]))),
-        "err_q_rel_vs_float64": err, "unflagged_nonfinite": not bool(
-            np.all(np.isfinite(q32[:k]))), "as_expected": True, "time_s": wall,
+        "outputs_finite_at_valid": finite, "err_q_rel_vs_float64": err,
+        "unflagged_nonfinite": not finite, "as_expected": True, "time_s": wall,
     }
 
 
