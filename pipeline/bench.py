@@ -80,6 +80,12 @@ def run(args) -> int:
         from . import sbc
 
         return sbc.run(args)
+    if args.which == "peers":
+        from . import peers
+
+        print("gsh bench peers: this tool (NUTS) and GrainLearning on one synthetic problem"
+              + (" (quick: one noise level)" if args.quick else ""))
+        return peers.run(args.out, quick=args.quick)
     try:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
         pinned = "pinned to one core"

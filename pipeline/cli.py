@@ -195,10 +195,11 @@ def build_parser() -> argparse.ArgumentParser:
     xp.set_defaults(func=cmd_export)
 
     bp = sub.add_parser("bench", help="benchmarks (print measured figures)")
-    bp.add_argument("which", choices=["forward", "infer", "stability", "accuracy", "sbc"],
+    bp.add_argument("which", choices=["forward", "infer", "stability", "accuracy", "sbc", "peers"],
                     help="forward: speed of the integrator; infer: the bundled calibration; "
                     "stability: stiff and extreme cases; accuracy: error against run time "
-                    "and the cost of reductions; sbc: simulation-based calibration")
+                    "and the cost of reductions; sbc: simulation-based calibration; peers: "
+                    "side by side with GrainLearning (own venv, not in CI)")
     bp.add_argument("--repeats", type=int, default=20)
     bp.add_argument("--reps", type=int, default=None,
                     help="sbc: replications (default 50, quick 6)")
@@ -213,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="infer: posterior error and width against wall time over solver "
                     "settings and draw counts (writes inference_cost.csv to --out)")
     bp.add_argument("--out", default=None,
-                    help="stability, accuracy, sbc: folder for the CSV tables and figures")
+                    help="stability, accuracy, sbc, peers: folder for the CSV tables and figures")
     bp.set_defaults(func=cmd_bench)
     return ap
 

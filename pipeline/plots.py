@@ -116,3 +116,39 @@ def plot_inference_cost(df: pd.DataFrame, path: str | Path) -> None:
             ax.grid(alpha=0.3, which="both")
     axes[0][0].legend(fontsize=6, title="x: truth outside HDI", title_fontsize=6)
     _save(fig, path)
+
+
+def plot_peers(df: pd.DataFrame, path: str | Path) -> None:
+    """Per parameter: the 94 % interval and mean of each tool against the noise level, the
+    truth as a line; a last panel with wall time (inference and process overhead)."""
+    plt = _pyplot()
+    params = list(dict.fromkeys(df.param))
+    tools = list(dict.fromkeys(df.tool))
+    levels = sorted(df.noise_q_kpa.unique())
+    fig, axes = plt.subplots(1, len(params) + 1, figsize=(4.2 * (len(params) + 1), 3.8),
+                             constrained_layout=True)
+    for ax, name in zip(axes, params, strict=False):
+        g = df[df.param == name]
+        for j, tool in enumerate(tools):
+            h = g[g.tool == tool].sort_values("noise_q_kpa")
+            x = [levels.index(v) + (j - 0.5 * (len(tools) - 1)) * 0.15 for v in h.noise_q_kpa]
+            ax.errorbar(x, h["mean"], yerr=[h["mean"] - h.lo94, h.hi94 - h["mean"]], fmt="o",
+                        capsize=4, label=tool)
+        ax.axhline(g.truth.iloc[0], color="k", ls="--", lw=1, label="truth")
+        ax.set(title=name, xlabel="noise on q [kPa]", xticks=range(len(levels)),
+               xticklabels=[f"{v:g}" for v in levels])
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    ax = axes[-1]
+    w = df.groupby(["tool", "noise_q_kpa"], sort=False)[["inference_s", "overhead_s"]].first()
+    w = w.reset_index()
+    for j, tool in enumerate(tools):
+        h = w[w.tool == tool].sort_values("noise_q_kpa")
+        x = [levels.index(v) + (j - 0.5 * (len(tools) - 1)) * 0.35 for v in h.noise_q_kpa]
+        ax.bar(x, h.inference_s, width=0.33, label=f"{tool}: inference")
+        ax.bar(x, h.overhead_s, width=0.33, bottom=h.inference_s, hatch="//", alpha=0.5,
+               label=f"{tool}: process overhead")
+    ax.set(title="wall time [s]", xlabel="noise on q [kPa]", xticks=range(len(levels)),
+           xticklabels=[f"{v:g}" for v in levels])
+    ax.legend(fontsize=7)
+    _save(fig, path)
