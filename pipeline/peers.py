@@ -193,7 +193,7 @@ def run_nuts(job_path: Path, out: Path, truth: dict) -> list[dict]:
         rows.append({"tool": "gsh (NUTS)", "param": n, **r, "wall_s": wall,
                      "inference_s": wall, "overhead_s": 0.0,
                      "evaluations": n_grad, "evaluation_kind": "gradient (draws only)",
-                     "verdict": diag["verdict"]})
+                     "verdict": diag["verdict"], "failed": "; ".join(diag["failed"])})
     return rows
 
 
