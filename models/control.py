@@ -73,7 +73,7 @@ def solve_velocity(
     `|v|`, the convergence measure (0 up to round-off for an affine condition).
     """
     terms = scene.terms
-    v_known = scene.v_prescribed
+    v_known = scene.prescribed_rate(t)
     if not any(scene.unknown):
         v2 = v_known
         return v2, granular_temperature(expand(v2), T_g_state, p), jnp.zeros(())

@@ -217,12 +217,15 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int):
     h = (ts[1] - ts[0]) / substeps
 
     c = jnp.array([0.0, 0.5, 0.5, 1.0])  # stage offsets (of h) ...
+    # ... and their times, the end stages nudged inside the step: a prescribed rate that
+    # changes at an output time (a turn of a strain path) is then the step's own leg
+    tc = jnp.array([1e-9, 0.5, 0.5, 1.0 - 1e-9])
     w = jnp.array([1.0, 2.0, 2.0, 1.0]) / 6.0  # ... and weights
 
     def rk4_step(z, guess, t, aux):
         def stage(i, carry):  # the stages in a loop: the field appears once in the program
             k, acc, guess, aux = carry
-            k, a = field(t + c[i] * h, z + c[i] * h * k, guess)
+            k, a = field(t + tc[i] * h, z + c[i] * h * k, guess)
             aux = jax.tree.map(lambda new, old: jnp.where(i == 0, new, old), a, aux)
             return k, acc + w[i] * k, a[0], aux
 

@@ -20,9 +20,11 @@ prior-only, and the report says so.
 
 Each prior is Normal in its coordinate: `loc` at the registry default (or the job's
 value), `scale` 1 (a factor e) unless the job sets one. Each test has its own scene
-(initial state from its metadata); all share the material parameters. Noise per channel
-(`q` in kPa, `eps_v`) is inferred, Gaussian or Student-t (robust). A failed solve adds
-`-inf` (a divergence for NUTS), its points are masked, and nothing becomes NaN.
+(initial state from its metadata); all share the material parameters. Each test kind is
+compared on what it measures (`OBSERVED`: drained `q`, `eps_v`; undrained `q`, `p`;
+oedometric `sigma_a`); noise per channel is inferred, Gaussian or Student-t (robust). A
+failed solve adds `-inf` (a divergence for NUTS), its points are masked, and nothing
+becomes NaN.
 """
 
 from __future__ import annotations
@@ -141,20 +143,65 @@ def with_values(base: Params, values: dict[str, jax.Array]) -> Params:
 
 
 def stack_scenes(scenes: Sequence[Scene]) -> list[tuple[Scene, list[int]]]:
-    """Group scenes of equal structure (kind, `n`, terms) and stack each group.
+    """Group scenes of equal structure (kind, `n`, terms, number of reversals) and stack
+    each group.
 
     A group is simulated by one `vmap`-ped, once-compiled `simulate`. The groups' static
     strain steps are unified (their largest), so members share one solver configuration.
     """
     groups: dict[tuple, list[int]] = {}
     for i, s in enumerate(scenes):
-        groups.setdefault((s.kind, s.terms, s.unknown, s.n), []).append(i)
+        groups.setdefault((s.kind, s.terms, s.unknown, s.n, s.reversals.shape), []).append(i)
     out = []
     for idx in groups.values():
         step = max(scenes[i].strain_step for i in idx)
         members = [replace(scenes[i], strain_step=step) for i in idx]
         out.append((jax.tree.map(lambda *x: jnp.stack(x), *members), idx))
     return out
+
+
+@dataclass(frozen=True)
+class Channel:
+    """An observed quantity: its curve column, unit, noise site and noise prior scale."""
+
+    name: str  # site prefix: `<name>_<group>`
+    column: str  # curve column (pipeline/data.py schema)
+    unit: str
+    sigma: str  # noise scale site
+    sigma_prior: float  # half-normal scale of the noise
+
+    def of(self, res) -> jax.Array:
+        """The channel's value in a `Result` (kPa for stresses)."""
+        if self.name == "q":
+            return res.q / 1e3
+        if self.name == "eps_v":
+            return res.eps_v
+        if self.name == "p":
+            return res.p / 1e3
+        return (res.p + 2.0 * res.q / 3.0) / 1e3  # sigma_a
+
+
+CHANNELS: dict[str, Channel] = {c.name: c for c in (
+    Channel("q", "q_kpa", "kPa", "sigma_q", 10.0),
+    Channel("eps_v", "eps_v", "-", "sigma_v", 0.005),
+    Channel("p", "p_kpa", "kPa", "sigma_p", 10.0),
+    Channel("sigma_a", "sigma_a_kpa", "kPa", "sigma_a", 10.0),
+)}
+
+# What each element test measures that the model predicts: the prescribed quantities
+# (eps_a, and eps_v in undrained and oedometric tests) carry no information
+OBSERVED: dict[str, tuple[str, ...]] = {
+    "drained_triaxial": ("q", "eps_v"),
+    "undrained_triaxial": ("q", "p"),
+    "isotropic_compression": ("p",),
+    "oedometric": ("sigma_a",),
+}
+
+
+def channels_of(groups) -> tuple[str, ...]:
+    """The observed channels of a problem, in `CHANNELS` order."""
+    used = {c for scene, _ in groups for c in OBSERVED[scene.kind]}
+    return tuple(c for c in CHANNELS if c in used)
 
 
 def gsh_model(
@@ -165,8 +212,10 @@ def gsh_model(
 ) -> None:
     """NumPyro model over the stacked scene groups of `stack_scenes`.
 
-    Sites `q_{g}` [kPa] and `eps_v_{g}` have shape (tests in group g, points); `data[g]`
-    holds the observations on the scenes' output grids, `data=None` draws predictions.
+    Sites `<channel>_{g}` (`OBSERVED[kind]`: `q` [kPa], `eps_v`, `p` [kPa], `sigma_a`
+    [kPa]) have shape (tests in group g, points); `data[g]` holds the observations by
+    curve column on the scenes' output grids, `data=None` draws predictions. Each
+    channel has one noise scale shared by all tests.
     """
     z = {n: numpyro.sample(f"z_{n}", dist.Normal(spec.priors[n].loc, spec.priors[n].scale))
          for n in spec.free}
@@ -174,8 +223,8 @@ def gsh_model(
     for n, v in values.items():
         numpyro.deterministic(n, v)
     p = with_values(base, values)
-    sigma_q = numpyro.sample("sigma_q", dist.HalfNormal(spec.sigma_q_kpa))
-    sigma_v = numpyro.sample("sigma_v", dist.HalfNormal(spec.sigma_v))
+    sigma = {c: numpyro.sample(CHANNELS[c].sigma, dist.HalfNormal(_sigma_prior(spec, c)))
+             for c in channels_of(groups)}
     n_failed = jnp.zeros((), jnp.int32)
     for g, (scene, _) in enumerate(groups):
         solver = solver_for(spec, scene)
@@ -184,13 +233,16 @@ def gsh_model(
         n_failed = n_failed + jnp.sum(~ok)
         numpyro.factor(f"failed_{g}", jnp.where(jnp.all(ok), 0.0, -jnp.inf))
         valid = res.valid & ok[:, None]
-        q = jnp.where(valid, res.q / 1e3, 0.0)
-        v = jnp.where(valid, res.eps_v, 0.0)
-        obs_q = None if data is None else data[g]["q_kpa"]
-        obs_v = None if data is None else data[g]["eps_v"]
-        numpyro.sample(f"q_{g}", _noise(spec, q, sigma_q).mask(valid), obs=obs_q)
-        numpyro.sample(f"eps_v_{g}", _noise(spec, v, sigma_v).mask(valid), obs=obs_v)
+        for c in OBSERVED[scene.kind]:
+            ch = CHANNELS[c]
+            mean = jnp.where(valid, ch.of(res), 0.0)
+            obs = None if data is None else data[g][ch.column]
+            numpyro.sample(f"{c}_{g}", _noise(spec, mean, sigma[c]).mask(valid), obs=obs)
     numpyro.deterministic("n_failed", n_failed)
+
+
+def _sigma_prior(spec: ModelSpec, c: str) -> float:
+    return {"q": spec.sigma_q_kpa, "eps_v": spec.sigma_v}.get(c, CHANNELS[c].sigma_prior)
 
 
 def _noise(spec: ModelSpec, mean: jax.Array, sigma: jax.Array) -> dist.Distribution:
@@ -199,16 +251,26 @@ def _noise(spec: ModelSpec, mean: jax.Array, sigma: jax.Array) -> dist.Distribut
     return dist.Normal(mean, sigma)
 
 
-def latent_names(spec: ModelSpec) -> tuple[str, ...]:
+def noise_names(groups) -> tuple[str, ...]:
+    """The noise-scale sites of a problem (`sigma_q`, `sigma_v`, ...)."""
+    return tuple(CHANNELS[c].sigma for c in channels_of(groups))
+
+
+def noise_prior(spec: ModelSpec, sigma_name: str) -> float:
+    """The half-normal scale of the noise site `sigma_name`."""
+    c = next(c for c, ch in CHANNELS.items() if ch.sigma == sigma_name)
+    return _sigma_prior(spec, c)
+
+
+def latent_names(spec: ModelSpec, groups) -> tuple[str, ...]:
     """Unconstrained coordinates sampled by NUTS: `z_<name>` and the log noise scales."""
-    return (*(f"z_{n}" for n in spec.free), "log_sigma_q", "log_sigma_v")
+    return (*(f"z_{n}" for n in spec.free), *(f"log_{s}" for s in noise_names(groups)))
 
 
 def model_values(latent: dict[str, jax.Array]) -> dict[str, jax.Array]:
     """Latent coordinates -> the model's sample sites (noise scales exponentiated)."""
     out = {k: v for k, v in latent.items() if k.startswith("z_")}
-    out["sigma_q"] = jnp.exp(latent["log_sigma_q"])
-    out["sigma_v"] = jnp.exp(latent["log_sigma_v"])
+    out.update({k[4:]: jnp.exp(v) for k, v in latent.items() if k.startswith("log_sigma")})
     return out
 
 
@@ -219,22 +281,23 @@ def make_potential(spec: ModelSpec, base: Params, groups, data):
     def potential(latent: dict[str, jax.Array]) -> jax.Array:
         lp, _ = log_density(gsh_model, (spec, base, groups), {"data": data},
                             model_values(latent))
-        lp = lp + latent["log_sigma_q"] + latent["log_sigma_v"]
+        lp = lp + sum(v for k, v in latent.items() if k.startswith("log_sigma"))
         return jnp.where(jnp.isfinite(lp), -lp, jnp.inf)
 
     return potential
 
 
 def curves(spec: ModelSpec, base: Params, groups, latent: dict[str, jax.Array]):
-    """Per group: simulated `q` [kPa], `eps_v` and validity at one latent point."""
+    """Per group: the observed channels' simulated values (`OBSERVED[kind]` order, zero
+    where invalid) and the validity mask, at one latent point."""
     p = with_values(base, constrain(spec, {n: latent[f"z_{n}"] for n in spec.free}, base))
     out = []
     for scene, _ in groups:
         solver = solver_for(spec, scene)
         res = jax.vmap(lambda s: simulate(p, s, solver))(scene)  # noqa: B023
         valid = res.valid & (res.status == Status.OK)[:, None]
-        out.append((jnp.where(valid, res.q / 1e3, 0.0), jnp.where(valid, res.eps_v, 0.0),
-                    valid))
+        out.append(({c: jnp.where(valid, CHANNELS[c].of(res), 0.0)
+                     for c in OBSERVED[scene.kind]}, valid))
     return out
 
 

@@ -11,12 +11,14 @@ stress follows its program (DESIGN.md section 2). Control matrices, `?` unknown:
     oedometric            [0,0,0] [0,0,0] [0,0,-r]
     cyclic_triaxial       [?,0,0] [0,?,0] [0,0,?]   P(t), q(t) of 5.3g
 
-(`r` the axial rate magnitude; extension flips the signs). One driver, `simulate`, runs
-them all.
+(`r` the axial rate magnitude; extension flips the signs). A strain-controlled scene may
+reverse its prescribed rates at given times (`reversals`: an unload-reload loop in an
+oedometer, `make_scene(..., eps_path=...)`). One driver, `simulate`, runs them all.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 
@@ -99,6 +101,14 @@ class Scene(eqx.Module):
     Tg0: Array  # initial granular temperature [m^2/s^2]
     t_end: Array  # [s]
     drift_time: Array  # time constant of the drift correction [s]
+    reversals: Array  # times at which a leg of the strain path ends [s], ascending
+    leg_factor: Array  # per leg: signed multiple of `v_prescribed` (one more than reversals)
+
+    def prescribed_rate(self, t: ArrayLike) -> Array:
+        """`v_prescribed` times the factor of the leg that `t` lies in (a time on a leg's
+        end belongs to the next leg)."""
+        leg = jnp.sum(jnp.asarray(t) >= self.reversals)
+        return self.leg_factor[leg] * self.v_prescribed
 
     @property
     def rho0(self) -> Array:
@@ -111,6 +121,25 @@ class Scene(eqx.Module):
 
     def with_terms(self, terms: Terms) -> Scene:
         return replace(self, terms=terms)
+
+
+def leg_intervals(eps_path: tuple[float, ...], n: int) -> list[int]:
+    """Output intervals per leg of an axial strain path (`make_scene`'s `eps_path`): in
+    proportion to the leg's length, at least one each, `n - 1` in all. Each turn then lies
+    on an output time, so a fixed-step solver never steps across one."""
+    path = [0.0, *map(float, eps_path)]
+    legs = [abs(b - a) for a, b in itertools.pairwise(path)]
+    if n - 1 < len(legs):
+        raise ValueError(f"n = {n} is too small for a path of {len(legs)} legs")
+    total = sum(legs)
+    raw = [x / total * (n - 1) for x in legs]
+    k = [max(1, math.floor(r)) for r in raw]
+    by_remainder = sorted(range(len(k)), key=lambda i: raw[i] - k[i], reverse=True)
+    for i in by_remainder[: max(0, n - 1 - sum(k))]:
+        k[i] += 1
+    while sum(k) > n - 1:  # legs raised to one interval took them from the longest
+        k[k.index(max(k))] -= 1
+    return k
 
 
 def _f(x: float) -> Array:
@@ -134,6 +163,7 @@ def make_scene(
     phase_deg: float = 0.0,
     cycles: float = 1.0,
     model: str | None = None,
+    eps_path: tuple[float, ...] | None = None,
 ) -> Scene:
     """Build a scene from laboratory quantities (soil-mechanics units and signs).
 
@@ -149,6 +179,11 @@ def make_scene(
         terms: kept terms; default `DEFAULT_TERMS[kind]` with `model`.
         P_ampl_kpa, q_ampl_kpa, frequency, phase_deg, cycles: the cyclic program (5.3g),
             `P = p0 + P_ampl cos(2 pi f t)`, `q = q_ampl cos(2 pi f t + phase)`.
+        eps_path: strain-controlled scenes only: the axial strains (magnitudes, from 0) at
+            which the loading turns and ends, e.g. `(0.04, 0.035, 0.045)` loads to 4 %,
+            unloads to 3.5 % and reloads to 4.5 %; replaces `eps_a_max`. The output
+            intervals are shared among the legs (`leg_intervals`), each leg at a constant
+            rate whose mean magnitude over the path is `axial_rate`.
     """
     if kind not in KINDS:
         raise ValueError(f"unknown scene kind '{kind}' (choose from {', '.join(KINDS)})")
@@ -179,6 +214,7 @@ def make_scene(
                           ramp_time=_f(period))
         unknown, v = (True, True), (0.0, 0.0)
         t_end = cycles * period
+        reversals, factor = [], [1.0]
         time_scale = period
     else:
         if not (math.isfinite(axial_rate) and axial_rate > 0):
@@ -192,14 +228,30 @@ def make_scene(
             "isotropic_compression": ((False, False), (va, va)),
             "oedometric": ((False, False), (0.0, va)),
         }[kind]
-        t_end = eps_a_max / axial_rate
+        if eps_path is None:
+            eps_path = (eps_a_max,)
+        path = [0.0, *map(float, eps_path)]
+        legs = [b - a for a, b in itertools.pairwise(path)]
+        if not all(math.isfinite(x) and x != 0 for x in legs) or legs[0] <= 0 or any(
+                x * y > 0 for x, y in itertools.pairwise(legs)):
+            raise ValueError(f"eps_path must start positive and alternate direction, got "
+                             f"{tuple(eps_path)}")
+        k = leg_intervals(tuple(eps_path), n)
+        total = sum(abs(x) for x in legs)
+        t_end = total / axial_rate
+        dt = t_end / (n - 1)
+        factor = [x / (ki * dt) / axial_rate for x, ki in zip(legs, k, strict=True)]
+        reversals = [sum(k[:i + 1]) * dt for i in range(len(k) - 1)]
         time_scale = t_end
     return Scene(
         kind=kind, terms=terms, unknown=unknown, n=int(n),
-        strain_step=float(max(abs(x) for x in v) * t_end / (n - 1)),
+        strain_step=float(max(abs(x) for x in v) * max(abs(f) for f in factor) * t_end
+                          / (n - 1)),
         v_prescribed=jnp.array(v, dtype=jnp.float64), program=program,
         p0=_f(p0), e0=_f(e0), rho_s=_f(rho_s), Tg0=_f(Tg0), t_end=_f(t_end),
         drift_time=_f(time_scale / 10.0),
+        reversals=jnp.asarray(reversals, dtype=jnp.float64).reshape(-1),
+        leg_factor=jnp.asarray(factor, dtype=jnp.float64),
     )
 
 

@@ -136,6 +136,12 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_literature(args) -> int:
+    from . import literature
+
+    return literature.run(args.out, only=args.only, reuse=args.reuse, quick=args.quick)
+
+
 def cmd_bench(args) -> int:
     from . import bench
 
@@ -193,6 +199,15 @@ def build_parser() -> argparse.ArgumentParser:
     xp.add_argument("--format", required=True, choices=["json", "csv", "hdf5", "netcdf"])
     xp.add_argument("--out", default=None, help="output file (default RUN/export.<ext>)")
     xp.set_defaults(func=cmd_export)
+
+    lp = sub.add_parser("literature", help="calibrate GSH on the Karlsruhe fine sand records "
+                        "(bundled jobs data/jobs/kfs-*) and write reports/kfs")
+    lp.add_argument("--out", default=None, help="report folder (default reports/kfs)")
+    lp.add_argument("--only", nargs="+", default=None, help="run only these bundled jobs")
+    lp.add_argument("--reuse", action="store_true",
+                    help="reuse complete runs in runs/<job> instead of sampling again")
+    lp.add_argument("--quick", action="store_true", help="at most 100 warmup + 100 draws")
+    lp.set_defaults(func=cmd_literature)
 
     bp = sub.add_parser("bench", help="benchmarks (print measured figures)")
     bp.add_argument("which", choices=["forward", "infer", "stability", "accuracy", "sbc", "peers"],

@@ -2,6 +2,8 @@
 
 A curve is a pandas DataFrame with columns `eps_a`, `eps_v`, `q_kpa` and optionally
 `p_kpa`, `e`: natural strains, compression positive (DESIGN.md section 4), stresses in kPa.
+An oedometer record has `eps_a`, `eps_v` (= `eps_a`), `sigma_a_kpa` (axial effective
+stress) and `e` instead, and its strain may reverse (unload-reload).
 A source that gives engineering strains (`dH/H0`, `dV/V0`) is converted on load:
 `eps_nat = -ln(1 - eps_eng)`. Every problem names the file, the column and the row.
 """
@@ -55,6 +57,25 @@ def validate_curve(df: pd.DataFrame, source: str, first_row: int = 2) -> pd.Data
     return out.reset_index(drop=True)
 
 
+def validate_oedometer(df: pd.DataFrame, source: str) -> pd.DataFrame:
+    """Oedometer schema: finite `eps_a`, `eps_v`, `sigma_a_kpa`, `e`; `eps_v = eps_a`;
+    stresses >= 0; strains are fractions. The strain path may reverse (unloading)."""
+    for col in ("eps_a", "eps_v", "sigma_a_kpa", "e"):
+        if col not in df:
+            raise UserError(f"{source}: missing column '{col}'")
+        bad = np.flatnonzero(~np.isfinite(df[col].to_numpy(float)))
+        if bad.size:
+            raise UserError(f"{source}: column '{col}' row {bad[0] + 2}: not a finite number")
+    if np.max(np.abs(df.eps_a - df.eps_v)) > 1e-12:
+        raise UserError(f"{source}: an oedometer test has eps_v = eps_a")
+    if (df.sigma_a_kpa < 0).any():
+        row = int(np.flatnonzero(df.sigma_a_kpa.to_numpy() < 0)[0]) + 2
+        raise UserError(f"{source}: column 'sigma_a_kpa' row {row}: negative stress")
+    if np.max(np.abs(df.eps_a)) > 1.0:
+        raise UserError(f"{source}: column 'eps_a' exceeds 1; strains are fractions")
+    return df.reset_index(drop=True)
+
+
 HDF5_SUFFIXES = (".h5", ".hdf5")
 
 
@@ -105,6 +126,13 @@ def _read_hdf5_curve(path: Path, group: str | None) -> pd.DataFrame:
         raise UserError(f"{path}: cannot read HDF5 ({exc})") from None
 
 
+def _validate(df: pd.DataFrame, source: str, first_row: int = 2) -> pd.DataFrame:
+    """An oedometer record (`sigma_a_kpa`, no `q_kpa`) or a triaxial curve."""
+    if "sigma_a_kpa" in df.columns and "q_kpa" not in df.columns:
+        return validate_oedometer(df, source)
+    return validate_curve(df, source, first_row)
+
+
 def load_curve(path: str | Path, strain: str = "natural", group: str | None = None
                ) -> pd.DataFrame:
     """A curve from CSV or from a group of an HDF5 store, validated; engineering strains
@@ -116,33 +144,62 @@ def load_curve(path: str | Path, strain: str = "natural", group: str | None = No
         raise UserError(f"{path}: strain must be 'natural' or 'engineering', got {strain!r}")
     if path.suffix.lower() in HDF5_SUFFIXES:
         # rows of a dataset counted from 1 (a CSV's from 2, after its header)
-        df = validate_curve(_read_hdf5_curve(path, group), f"{path}:{group}", first_row=1)
+        df = _validate(_read_hdf5_curve(path, group), f"{path}:{group}", first_row=1)
     else:
         try:
             df = pd.read_csv(path, comment="#")
         except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
             raise UserError(f"{path}: cannot parse CSV ({exc})") from None
-        df = validate_curve(df, str(path))
+        df = _validate(df, str(path))
     if strain == "engineering":
         df["eps_a"] = engineering_to_natural(df.eps_a)
         df["eps_v"] = engineering_to_natural(df.eps_v)
     return df
 
 
-def resample(df: pd.DataFrame, n: int) -> pd.DataFrame:
-    """The curve at `n` evenly spaced axial strains from 0 to its last one (linear interp).
+def strain_path(eps_a: np.ndarray) -> tuple[float, ...]:
+    """The turning strains and the last one of an axial strain record (magnitudes along
+    its first direction): `(eps_end,)` for a monotonic test, e.g. `(0.04, 0.035, 0.045)`
+    for load, unload, reload (the `eps_path` of `models.make_scene`)."""
+    eps = np.asarray(eps_a, float)
+    sign = np.sign(eps[np.flatnonzero(eps)[0]]) if np.any(eps) else 1.0
+    x = sign * eps
+    turns, direction = [], 0.0
+    for i in range(1, len(x)):
+        step = np.sign(x[i] - x[i - 1])
+        if step != 0 and direction != 0 and step != direction:
+            turns.append(float(x[i - 1]))  # the last point before the direction changed
+        direction = step or direction
+    return (*turns, float(x[-1]))
 
-    Dense measured curves give strongly correlated residuals under misfit; a set number of
+
+def resample(df: pd.DataFrame, n: int) -> pd.DataFrame:
+    """The curve at `n` points along its axial strain path from 0 (linear interpolation).
+
+    A monotonic curve gets `n` evenly spaced axial strains from 0 to its last one; a path
+    with turns (an unload-reload loop) shares the `n - 1` intervals among its legs as the
+    scene does (`models.scenes.leg_intervals`), so every turn is a grid point. Dense
+    measured curves give strongly correlated residuals under misfit; a set number of
     points keeps the likelihood's weight per test fixed and matches the simulation grid.
     """
-    mag = np.abs(df.eps_a.to_numpy())
-    grid = np.linspace(0.0, mag[-1], n)
-    sign = np.sign(df.eps_a.to_numpy()[-1]) or 1.0
-    out = {"eps_a": sign * grid}
+    from models.scenes import leg_intervals
+
+    eps = df.eps_a.to_numpy(float)
+    path = strain_path(eps)
+    sign = np.sign(eps[np.flatnonzero(eps)[0]]) if np.any(eps) else 1.0
+    x = sign * eps
+    if x[0] != 0:  # the record starts after the origin: hold its first values there
+        x = np.concatenate([[0.0], x])
+        df = pd.concat([df.iloc[:1], df], ignore_index=True)
+    s = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(x)))])  # path length
+    corners = [0.0, *path]
+    grid_s, s0 = [np.zeros(1)], 0.0
+    for a, b, k in zip(corners[:-1], corners[1:], leg_intervals(path, n), strict=True):
+        grid_s.append(s0 + np.linspace(0.0, abs(b - a), k + 1)[1:])
+        s0 += abs(b - a)
+    grid = np.concatenate(grid_s)
+    out = {"eps_a": sign * np.interp(grid, s, x)}
     for col in df.columns:
         if col != "eps_a":
-            x0 = np.concatenate([[0.0], mag]) if mag[0] > 0 else mag
-            y = df[col].to_numpy()
-            y0 = np.concatenate([[y[0]], y]) if mag[0] > 0 else y
-            out[col] = np.interp(grid, x0, y0)
+            out[col] = np.interp(grid, s, df[col].to_numpy(float))
     return pd.DataFrame(out)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .data import load_curve, resample
+from .data import load_curve, resample, strain_path
 from .io import UserError, atomic_write
 from .job import Job
 
@@ -52,10 +52,8 @@ class Problem:
 
 
 def build_problem(job: Job) -> Problem:
-    import models
-    from models.likelihood import ModelSpec, Prior, solver_for, stack_scenes, to_coordinate
-    from models.params import ParamError, has_cap, make_params
-    from models.scenes import check_initial_state
+    from models.likelihood import CHANNELS, OBSERVED, ModelSpec, Prior, stack_scenes, to_coordinate
+    from models.params import ParamError, make_params
 
     if job.model == "seed" and job.fixed.get("alpha1", 0.0) != 0.0:
         raise UserError(f"{job.path}: 'alpha1' is used only by the model 'alpha1'")
@@ -81,26 +79,41 @@ def build_problem(job: Job) -> Problem:
                      solver=tuple(sorted(job.solver.items())))
     scenes, data, curves = [], [], []
     for t in job.tests:
-        df = load_curve(t.file, t.strain, t.group)
+        scene, df, r = scene_of_test(job, t, base, spec)
         curves.append(df)
-        r = resample(df, job.points)
-        scene = models.make_scene(t.kind, t.p0_kpa, t.e0, rho_s=t.rho_s,
-                                  axial_rate=t.axial_rate, eps_a_max=float(abs(r.eps_a.iloc[-1])),
-                                  n=job.points, direction=t.direction,
-                                  terms=replace(models.DEFAULT_TERMS[t.kind], model=job.model,
-                                                cap=has_cap({**job.fixed, **job.priors})))
-        try:
-            check_initial_state(base, scene)
-            models.integrate.check_solver(scene, solver_for(spec, scene))
-        except ValueError as exc:
-            raise UserError(f"{job.path}: test '{t.name}': {exc}") from None
         scenes.append(scene)
-        data.append({"q_kpa": r.q_kpa.to_numpy(), "eps_v": r.eps_v.to_numpy(),
-                     "eps_a": r.eps_a.to_numpy()})
+        cols = [CHANNELS[c].column for c in OBSERVED[t.kind]]
+        missing = [c for c in cols if c not in r]
+        if missing:
+            raise UserError(f"{t.file}: a {t.kind} test needs column '{missing[0]}'")
+        data.append({"eps_a": r.eps_a.to_numpy(), **{c: r[c].to_numpy() for c in cols}})
     groups = stack_scenes(scenes)
-    obs = [{k: np.stack([data[i][k] for i in idx]) for k in ("q_kpa", "eps_v")}
-           for _, idx in groups]
+    obs = [{CHANNELS[c].column: np.stack([data[i][CHANNELS[c].column] for i in idx])
+            for c in OBSERVED[scene.kind]} for scene, idx in groups]
     return Problem(job, base, scenes, data, curves, spec, groups, obs)
+
+
+def scene_of_test(job: Job, t, base, spec):
+    """A test's scene (initial state from its metadata, the job's model and terms), its
+    validated curve and the curve resampled to the job's points. `UserError` names it."""
+    import models
+    from models.likelihood import solver_for
+    from models.params import has_cap
+    from models.scenes import check_initial_state
+
+    df = load_curve(t.file, t.strain, t.group)
+    r = resample(df, job.points)
+    scene = models.make_scene(t.kind, t.p0_kpa, t.e0, rho_s=t.rho_s,
+                              axial_rate=t.axial_rate, eps_path=strain_path(r.eps_a.to_numpy()),
+                              n=job.points, direction=t.direction,
+                              terms=replace(models.DEFAULT_TERMS[t.kind], model=job.model,
+                                            cap=has_cap({**job.fixed, **job.priors})))
+    try:
+        check_initial_state(base, scene)
+        models.integrate.check_solver(scene, solver_for(spec, scene))
+    except ValueError as exc:
+        raise UserError(f"{job.path}: test '{t.name}': {exc}") from None
+    return scene, df, r
 
 
 class Objective:
@@ -137,11 +150,13 @@ class Objective:
 def latent_keys(prob: Problem) -> list[str]:
     from models.likelihood import latent_names
 
-    return sorted(latent_names(prob.spec))
+    return sorted(latent_names(prob.spec, prob.groups))
 
 
 def prior_draws(prob: Problem, keys: list[str], n: int, seed: int) -> np.ndarray:
     """The prior medians and `n - 1` prior draws as latent vectors (rows, `keys` order)."""
+    from models.likelihood import noise_prior
+
     rng = np.random.default_rng(seed)
     spec = prob.spec
     loc = {f"z_{k}": spec.priors[k].loc for k in spec.free}
@@ -152,10 +167,48 @@ def prior_draws(prob: Problem, keys: list[str], n: int, seed: int) -> np.ndarray
             x[:, j] = loc[k] + scale[k] * rng.standard_normal(n)
             x[0, j] = loc[k]
         else:  # half-normal noise scales, sampled as logs; row 0 at the prior scale
-            s0 = spec.sigma_q_kpa if k == "log_sigma_q" else spec.sigma_v
+            s0 = noise_prior(spec, k[4:])
             x[:, j] = np.log(s0 * np.abs(rng.standard_normal(n)) + 1e-12)
             x[0, j] = np.log(s0)
     return x
+
+
+def prior_failures(prob: Problem, starts: np.ndarray, n: int = 64) -> str:
+    """Which tests fail at the starting points, how and where (for an error message)."""
+    tab = failure_table(prob, starts[:n])
+    bad = tab[tab.failed_share > 0].sort_values("failed_share", ascending=False)
+    return "; ".join(f"{r.test} fails at {r.failed_share:.0%} ({r.status}, median eps_a "
+                     f"{r.median_fail_eps_a:.3g})" for r in bad.head(6).itertuples()) + (
+        f"; and {len(bad) - 6} more tests" if len(bad) > 6 else "")
+
+
+def failure_table(prob: Problem, latents: np.ndarray):
+    """Per test: the share of the latent points (rows, `latent_keys` order) at which its
+    solve fails, the commonest failure status and the median axial strain of failure."""
+    import jax
+    import jax.numpy as jnp
+    import pandas as pd
+
+    from models.integrate import simulate
+    from models.likelihood import constrain, solver_for, with_values
+    from models.status import Status
+
+    keys = latent_keys(prob)
+    z = {k[2:]: jnp.asarray(latents[:, i]) for i, k in enumerate(keys) if k.startswith("z_")}
+    vals = jax.vmap(lambda zz: constrain(prob.spec, zz, prob.base))(z)
+    rows = []
+    for t, scene in zip(prob.job.tests, prob.scenes, strict=True):
+        solver = solver_for(prob.spec, scene)
+        res = jax.jit(jax.vmap(lambda v: simulate(with_values(prob.base, v), scene,  # noqa: B023
+                                                  solver)))(vals)  # noqa: B023
+        st = np.asarray(res.status)
+        bad = st != Status.OK
+        common = np.bincount(st[bad]).argmax() if bad.any() else 0
+        rows.append({"test": t.name, "failed_share": float(bad.mean()),
+                     "status": Status(int(common)).name.lower(),
+                     "median_fail_eps_a": float(np.median(np.abs(np.asarray(
+                         res.fail_eps_a)[bad]))) if bad.any() else float("nan")})
+    return pd.DataFrame(rows)
 
 
 def find_map(obj: Objective, starts: np.ndarray, adam_steps: int, keep: int = 4
@@ -283,7 +336,7 @@ def _job_hash(job: Job) -> str:
     a checkpoint of another setting is not resumed."""
     h = hashlib.sha256(job.source.encode())
     h.update(repr((sorted(job.sampler.items()), sorted(job.solver.items()))).encode())
-    for t in job.tests:
+    for t in job.tests:  # held-out tests do not change the posterior
         h.update(Path(t.file).read_bytes())
     return h.hexdigest()[:16]
 
@@ -319,6 +372,9 @@ def run_job(job: Job, progress: bool = True) -> Path:
         obj = Objective(potential, latent_keys(prob))
         starts = prior_draws(prob, obj.keys, int(job.sampler.get("map_starts", 64)), job.seed)
         x_map, map_pot, H = find_map(obj, starts, map_steps)
+        if not np.isfinite(map_pot):
+            raise UserError(f"{job.path}: no finite posterior at any of {len(starts)} starting "
+                            f"points (prior median and draws): {prior_failures(prob, starts)}")
         cov = laplace_covariance(H)
         if progress:
             print(f"[{job.name}] MAP potential {map_pot:.2f}; Laplace covariance "

@@ -20,7 +20,7 @@ from .io import UserError, read_text
 
 JOB_KEYS = {"name", "model", "output", "points", "noise", "description"}
 TEST_KEYS = {"file", "group", "kind", "p0_kpa", "e0", "rho_s", "axial_rate", "strain", "direction",
-             "name"}
+             "name", "holdout"}
 PARAM_KEYS = {"free", "fixed", "priors"}
 SAMPLER_KEYS = {"chains", "warmup", "samples", "seed", "map_steps", "target_accept",
                 "max_tree_depth", "chunk", "map_starts"}
@@ -49,7 +49,7 @@ class Job:
     name: str
     model: str
     output: Path
-    tests: list[TestSpec]
+    tests: list[TestSpec]  # the curves of the likelihood
     free: list[str]
     fixed: dict[str, float]
     priors: dict[str, dict[str, float]]
@@ -58,6 +58,7 @@ class Job:
     sampler: dict[str, Any] = field(default_factory=dict)
     solver: dict[str, Any] = field(default_factory=dict)  # overrides of the scene defaults
     source: str = ""  # the parsed document, canonical: what a checkpoint must match
+    holdout: list[TestSpec] = field(default_factory=list)  # predicted and scored, not fitted
 
     @property
     def chains(self) -> int:
@@ -126,7 +127,8 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
     if not isinstance(points, int) or points < 5:
         raise UserError(f"{path}: key 'job.points' must be an integer >= 5")
     base = path.parent if base is None else base
-    tests = []
+    tests: list[TestSpec] = []
+    holdout: list[TestSpec] = []
     if not isinstance(doc["tests"], list) or not doc["tests"]:
         raise UserError(f"{path}: [[tests]] must list at least one test")
     for i, t in enumerate(doc["tests"]):
@@ -138,10 +140,12 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
         if t["kind"] not in KINDS or t["kind"] == "cyclic_triaxial":
             raise UserError(f"{path}: key '{where}.kind' = {t['kind']!r} is not a monotonic "
                             f"scene ({', '.join(k for k in KINDS if k != 'cyclic_triaxial')})")
+        if not isinstance(t.get("holdout", False), bool):
+            raise UserError(f"{path}: key '{where}.holdout' must be true or false")
         if t.get("strain", "natural") not in ("natural", "engineering"):
             raise UserError(f"{path}: key '{where}.strain' must be 'natural' or 'engineering'")
         f = Path(t["file"])
-        tests.append(TestSpec(
+        (holdout if t.get("holdout", False) else tests).append(TestSpec(
             file=f if f.is_absolute() else base / f, kind=t["kind"],
             p0_kpa=_num(path, f"{where}.p0_kpa", t["p0_kpa"]),
             e0=_num(path, f"{where}.e0", t["e0"]),
@@ -149,6 +153,8 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
             axial_rate=_num(path, f"{where}.axial_rate", t.get("axial_rate", 1e-5)),
             strain=t.get("strain", "natural"), direction=t.get("direction", "compression"),
             name=t.get("name", t.get("group", f.stem)), group=t.get("group")))
+    if not tests:
+        raise UserError(f"{path}: every test is 'holdout'; at least one must be fitted")
     prm = doc["params"]
     _check_keys("params", prm, PARAM_KEYS, path)
     free = prm.get("free", [])
@@ -187,4 +193,4 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
     return Job(path=path, name=j.get("name", path.stem), model=model, output=out,
                tests=tests, free=list(free), fixed={k: float(v) for k, v in fixed.items()},
                priors=priors, points=points, noise=noise, sampler=sampler, solver=solver,
-               source=json.dumps(doc, sort_keys=True, default=str))
+               source=json.dumps(doc, sort_keys=True, default=str), holdout=holdout)

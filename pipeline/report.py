@@ -30,10 +30,18 @@ def build_datatree(prob, samples: dict, extra: dict, key):
     import jax
     import jax.numpy as jnp
 
-    from models.likelihood import constrain, curves, model_values, pointwise_loglik
+    from models.likelihood import (
+        CHANNELS,
+        OBSERVED,
+        constrain,
+        curves,
+        model_values,
+        noise_names,
+        pointwise_loglik,
+    )
 
     spec = prob.spec
-    C, D = samples["log_sigma_q"].shape[:2]
+    C, D = next(v for k, v in samples.items() if k.startswith("z_")).shape[:2]
     flat = {k: jnp.asarray(_flat(v)) for k, v in samples.items()}
     vals = model_values(flat)
 
@@ -45,24 +53,26 @@ def build_datatree(prob, samples: dict, extra: dict, key):
         {n: flat[f"z_{n}"] for n in spec.free})
     shape = lambda v: np.asarray(v).reshape((C, D, *np.asarray(v).shape[1:]))  # noqa: E731
     posterior = {n: shape(canon[n]) for n in spec.free}
-    posterior.update({k: shape(vals[k]) for k in ("sigma_q", "sigma_v")})
+    posterior.update({k: shape(vals[k]) for k in noise_names(prob.groups)})
     posterior.update({k: samples[k] for k in samples if k.startswith("z_")})
-    sig = {"q": vals["sigma_q"][:, None], "eps_v": vals["sigma_v"][:, None]}
     dims, groups_pp, groups_obs, groups_ll = {}, {}, {}, {}
     failed = np.zeros(C * D, int)
-    keys = jax.random.split(key, 2 * len(prob.scenes))
-    for i in range(len(prob.scenes)):
+    keys = jax.random.split(key, 4 * len(prob.scenes))
+    for i, t in enumerate(prob.job.tests):
         g, row = prob.locate(i)
-        q, v, valid = (np.asarray(x)[:, row] for x in sims[g])
+        means, valid = sims[g]
+        valid = np.asarray(valid)[:, row]
         failed += ~np.all(valid, axis=1)
-        for j, (ch, mean, col) in enumerate((("q", q, "q_kpa"), ("eps_v", v, "eps_v"))):
-            site = f"{ch}_{i}"
-            obs = np.asarray(prob.data[i][col])
+        for j, c in enumerate(OBSERVED[t.kind]):
+            ch = CHANNELS[c]
+            mean = np.asarray(means[c])[:, row]
+            sig = np.asarray(vals[ch.sigma])[:, None]
+            site = f"{c}_{i}"
+            obs = np.asarray(prob.data[i][ch.column])
             dims[site] = [f"point_{i}"]
-            ll = np.asarray(pointwise_loglik(spec, mean, sig[ch], obs))
+            ll = np.asarray(pointwise_loglik(spec, mean, sig, obs))
             groups_ll[site] = shape(np.where(valid, ll, -np.inf))
-            noise = np.asarray(jax.random.normal(keys[2 * i + j], mean.shape)) * np.asarray(
-                sig[ch])
+            noise = np.asarray(jax.random.normal(keys[4 * i + j], mean.shape)) * sig
             groups_pp[site] = shape(np.where(valid, mean + noise, np.nan))
             groups_obs[site] = obs
     stats = {"diverging": extra["diverging"], "energy": extra["energy"],
@@ -80,12 +90,14 @@ def _sha(path: Path) -> str:
 def summarize(prob, dt, sampling_s: float) -> tuple:
     import arviz as az
 
+    from models.likelihood import CHANNELS, noise_names
     from models.params import REGISTRY
 
     from .infer import verdict
 
     names = list(prob.spec.free)
-    summ = az.summary(dt, var_names=[*names, "sigma_q", "sigma_v"], ci_prob=0.94,
+    noise = list(noise_names(prob.groups))
+    summ = az.summary(dt, var_names=[*names, *noise], ci_prob=0.94,
                       ci_kind="hdi", round_to="none")
     rhat = float(np.nanmax(summ["r_hat"].to_numpy(float)))
     ess = float(np.nanmin(summ["ess_bulk"].to_numpy(float)))
@@ -127,10 +139,10 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
                 "hdi94": [float(v) for v in np.exp(az.hdi(z, prob=0.94))], "unit": "Pa",
                 "posterior_to_prior_width": width_ratio,
                 "constrained_by_data": bool(width_ratio < 0.5)}}
-    for n in ("sigma_q", "sigma_v"):
+    units = {ch.sigma: ch.unit for ch in CHANNELS.values()}
+    for n in noise:
         x = np.asarray(dt.posterior[n].values).ravel()
-        fitted["noise"][n] = {"median": float(np.median(x)),
-                              "unit": "kPa" if n == "sigma_q" else "-"}
+        fitted["noise"][n] = {"median": float(np.median(x)), "unit": units[n]}
     fitted["fixed"] = {k: v for k, v in prob.base.to_dict().items() if k not in names}
     job = prob.job
     fitted["provenance"] = {
@@ -155,7 +167,9 @@ def figures(prob, dt) -> dict[str, str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [*prob.spec.free, "sigma_q", "sigma_v"]
+    from models.likelihood import CHANNELS, OBSERVED, noise_names
+
+    names = [*prob.spec.free, *noise_names(prob.groups)]
     out = {}
     fig, axes = plt.subplots(len(names), 2, figsize=(10, 1.8 * len(names)), squeeze=False,
                              constrained_layout=True)
@@ -191,22 +205,29 @@ def figures(prob, dt) -> dict[str, str]:
         out["pair"] = _png(fig)
         plt.close(fig)
     T = len(prob.scenes)
+    labels = {"q": ("q [kPa]", 1.0), "eps_v": ("eps_v [%]", 100.0), "p": ("p' [kPa]", 1.0),
+              "sigma_a": ("sigma_a' [kPa]", 1.0)}
     fig, axes = plt.subplots(T, 2, figsize=(10, 3 * T), squeeze=False, constrained_layout=True)
-    for i in range(T):
+    for i, t in enumerate(prob.job.tests):
         ea = 100 * np.abs(prob.data[i]["eps_a"])
-        for j, (ch, col, scale, label) in enumerate(
-                (("q", "q_kpa", 1.0, "q [kPa]"), ("eps_v", "eps_v", 100.0, "eps_v [%]"))):
+        chans = OBSERVED[t.kind]
+        for j in range(2):
             ax = axes[i, j]
-            pp = np.asarray(dt.posterior_predictive[f"{ch}_{i}"].values)
+            if j >= len(chans):
+                ax.axis("off")
+                continue
+            c = chans[j]
+            label, scale = labels[c]
+            pp = np.asarray(dt.posterior_predictive[f"{c}_{i}"].values)
             pp = pp.reshape(-1, pp.shape[-1]) * scale
             lo, mid, hi = np.percentile(pp, [3, 50, 97], axis=0)
             ax.fill_between(ea, lo, hi, alpha=0.3, label="94 % predictive")
             ax.plot(ea, mid, label="predictive median")
             raw = prob.curves[i]
-            ax.plot(100 * np.abs(raw.eps_a), raw[col] * scale, "k.", ms=2, label="data")
+            ax.plot(100 * np.abs(raw.eps_a), raw[CHANNELS[c].column] * scale, "k.", ms=2,
+                    label="data")
             ax.set(xlabel="eps_a [%]", ylabel=label,
-                   title=f"{prob.job.tests[i].name} ({prob.job.tests[i].kind}, "
-                         f"p0 {prob.job.tests[i].p0_kpa:g} kPa, e0 {prob.job.tests[i].e0:g})")
+                   title=f"{t.name} ({t.kind}, p0 {t.p0_kpa:g} kPa, e0 {t.e0:g})")
             if i == 0 and j == 0:
                 ax.legend(fontsize=7)
     out["predictive"] = _png(fig)

@@ -1,0 +1,380 @@
+"""Calibration on the Karlsruhe fine sand records: bundled jobs, model comparison, reports.
+
+`gsh literature [--quick] [--only JOB] [--out reports/kfs]` runs each bundled job
+(`data/jobs/kfs-*`, written by `write_jobs` from `JOBS`), then for each: LOO (ArviZ, PSIS,
+with its standard error and Pareto-k counts), posterior predictive 94 % bands and q RMSE
+for every fitted and held-out test, held-out coverage, prior against posterior width; and
+the comparison of the two model variants on the same data (`az.compare`).
+
+Choices that are not fitted (stated in the jobs and the report):
+- `rho_cp`, `rho_lp` from the index void ratios, `rho_s/(1+e_min)` and `rho_s/(1+e_max)`;
+- `alpha` fixed: element tests see `B0` and `alpha` only as `K = B0 (1-alpha)^(5/2)`;
+- the drained set is fitted on the ~100 and ~300 kPa tests of all five densities and the
+  ~50, ~200 and ~400 kPa tests are held out (interpolation and extrapolation in pressure),
+  to keep a job within minutes on two cores.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .kfs import E_MAX, E_MIN, RHO_S
+
+ROOT = Path(__file__).resolve().parent.parent
+KFS_DIR = ROOT / "data" / "literature" / "kfs"
+JOBS_DIR = ROOT / "data" / "jobs"
+
+DRAINED_FIT = ("TMD2", "TMD4", "TMD7", "TMD9", "TMD12", "TMD14", "TMD17", "TMD19", "TMD22",
+               "TMD24")
+DRAINED_ALL = tuple(f"TMD{i}" for i in range(1, 26))
+FREE = {"seed": ["B0", "xi", "lambda", "lambda1"],
+        "alpha1": ["B0", "xi", "lambda", "lambda1", "alpha1"]}
+FIXED = {"rho_cp": round(RHO_S / (1 + E_MIN), 1), "rho_lp": round(RHO_S / (1 + E_MAX), 1),
+         "alpha": 0.78}
+# alpha1 enters as alpha1 u*:v* with u* ~ 1e-3: O(10-100) is needed to matter
+PRIORS = {"alpha1": {"loc": 0.0, "scale": 30.0}}
+SAMPLER = {"chains": 2, "warmup": 300, "samples": 300, "seed": 0}
+POINTS = 31
+
+UNDRAINED_COMPRESSION = tuple(f"TMU{i}" for i in range(1, 7))
+UNDRAINED_EXTENSION = tuple(f"TMU{i}" for i in range(7, 13))
+OEDOMETER_ALL = tuple(f"OE{i}" for i in range(1, 13))
+JOINT_FIT = ("TMD2", "TMD7", "TMD12", "TMD17", "TMD22", *UNDRAINED_COMPRESSION, "OE3", "OE7",
+             "OE11")
+
+# name -> (description, fitted tests, held-out tests)
+SETS = {
+    "drained": ("drained triaxial compression, fitted at ~100 and ~300 kPa, 5 densities",
+                DRAINED_FIT, tuple(t for t in DRAINED_ALL if t not in DRAINED_FIT)),
+    "undrained": ("undrained triaxial compression TMU1-6 fitted, extension TMU7-12 held out",
+                  UNDRAINED_COMPRESSION, UNDRAINED_EXTENSION),
+    "joint": ("drained (~100 kPa, 5 densities) + undrained compression + 3 oedometer tests",
+              JOINT_FIT, tuple(t for t in (*DRAINED_ALL, *UNDRAINED_EXTENSION, *OEDOMETER_ALL)
+                               if t not in JOINT_FIT)),
+}
+JOBS = {f"kfs-{s}-{m}": (s, m) for s in SETS for m in FREE}
+
+
+def job_toml(name: str) -> str:
+    """The job file of a bundled KFS job (paths relative to its folder)."""
+    set_name, model = JOBS[name]
+    desc, fit, held = SETS[set_name]
+    table = pd.read_csv(KFS_DIR / "tests.csv").set_index("test")
+    lines = ["# written by pipeline.literature.write_jobs; regenerate, do not edit",
+             "[job]", f'name = "{name}"', f'model = "{model}"', f'output = "runs/{name}"',
+             f"points = {POINTS}", f'description = "{desc}; model {model}"', ""]
+    for t in (*fit, *held):
+        r = table.loc[t]
+        lines += ["[[tests]]", f'name = "{t}"', f'file = "../../literature/kfs/{r.file}"',
+                  f'kind = "{r.kind}"', f"p0_kpa = {float(r.p0_kpa)!r}",
+                  f"e0 = {float(r.e0)!r}", f"rho_s = {RHO_S!r}", 'strain = "natural"',
+                  f'direction = "{r.direction}"']
+        if t in held:
+            lines.append("holdout = true")
+        lines.append("")
+    lines += ["[params]", f"free = {json.dumps(FREE[model])}", "", "[params.fixed]"]
+    fixed = dict(FIXED)
+    if model == "seed":
+        fixed["alpha1"] = 0.0
+    lines += [f"{k} = {v!r}" for k, v in fixed.items()]
+    for n, pr in PRIORS.items():
+        if n in FREE[model]:
+            lines += ["", f"[params.priors.{n}]"] + [f"{k} = {v!r}" for k, v in pr.items()]
+    lines += ["", "[sampler]"] + [f"{k} = {v!r}" for k, v in SAMPLER.items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_jobs() -> list[Path]:
+    """Write every bundled KFS job file; returns their paths."""
+    out = []
+    for name in JOBS:
+        path = JOBS_DIR / name / "job.toml"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(job_toml(name))
+        out.append(path)
+    return out
+
+
+def predictive(job, run_dir: Path, tests, draws: int = 200, seed: int = 0) -> list[dict]:
+    """Posterior predictive of `tests` (fitted or held out) from a run's draws.
+
+    Per test and observed channel `c` (`OBSERVED[kind]`, e.g. `q`, `eps_v`): the resampled
+    data `c_data`, the median `c_median` and 94 % band `c_lo`, `c_hi` with the fitted
+    noise added, the RMSE of the median curve `c_rmse`, the share of data points inside
+    the band `c_coverage`; and the share of draws whose solve failed. Failed draws are
+    left out of the bands.
+    """
+    import arviz as az
+    import jax
+
+    from models.integrate import simulate
+    from models.likelihood import CHANNELS, OBSERVED, solver_for, with_values
+    from models.status import Status
+
+    from .infer import build_problem, scene_of_test
+
+    prob = build_problem(job)
+    post = az.from_netcdf(str(run_dir / "posterior.nc")).posterior
+    rng = np.random.default_rng(seed)
+    total = post.sizes["chain"] * post.sizes["draw"]
+    pick = rng.choice(total, size=min(draws, total), replace=False)
+
+    def flat(name):
+        return np.asarray(post[name].values).reshape(-1)[pick]
+
+    vals = {n: flat(n) for n in job.free}
+    out = []
+    for t in tests:
+        scene, _, r = scene_of_test(job, t, prob.base, prob.spec)
+        solver = solver_for(prob.spec, scene)
+        res = jax.jit(jax.vmap(lambda v: simulate(with_values(prob.base, v), scene,  # noqa: B023
+                                                  solver)))(vals)  # noqa: B023
+        good = np.asarray(res.status == Status.OK)
+        row = {"test": t.name, "kind": t.kind, "p0_kpa": t.p0_kpa, "e0": t.e0,
+               "channels": OBSERVED[t.kind], "eps_a": r.eps_a.to_numpy(),
+               "failed_share": float(1 - good.mean())}
+        for c in OBSERVED[t.kind]:
+            ch = CHANNELS[c]
+            data = r[ch.column].to_numpy()
+            row[f"{c}_data"] = data
+            if not good.any():
+                continue
+            mean = np.asarray(ch.of(res))[good]
+            sig = np.asarray(post[ch.sigma].values).reshape(-1)[pick][good][:, None]
+            noisy = mean + rng.normal(size=mean.shape) * sig
+            row[f"{c}_median"] = np.median(mean, axis=0)
+            row[f"{c}_lo"], row[f"{c}_hi"] = np.quantile(noisy, [0.03, 0.97], axis=0)
+            row[f"{c}_coverage"] = float(np.mean((data >= row[f"{c}_lo"])
+                                                 & (data <= row[f"{c}_hi"])))
+            row[f"{c}_rmse"] = float(np.sqrt(np.mean((row[f"{c}_median"] - data) ** 2)))
+        out.append(row)
+    return out
+
+
+def loo_table(run_dir: Path):
+    """PSIS-LOO over every observed point (every channel of every fitted test together);
+    returns the ELPDData and the DataTree it was computed from."""
+    import arviz as az
+
+    dt = az.from_netcdf(str(run_dir / "posterior.nc"))
+    ll = dt.log_likelihood
+    arrs = [np.asarray(ll[v].values) for v in ll.data_vars]
+    joint = np.concatenate([a.reshape(a.shape[0], a.shape[1], -1) for a in arrs], axis=-1)
+    post = {v: np.asarray(dt.posterior[v].values) for v in dt.posterior.data_vars}
+    tree = az.from_dict({"posterior": post, "log_likelihood": {"all": joint}})
+    return az.loo(tree, var_name="all", pointwise=True), tree
+
+
+LABELS = {"q": ("q [kPa]", 1.0), "eps_v": ("eps_v [%] (contraction +)", 100.0),
+          "p": ("p' [kPa]", 1.0), "sigma_a": ("sigma_a' [kPa]", 1.0)}
+
+
+def _band_figure(preds: list[dict], fitted: set[str], which: int, title: str, path: Path):
+    """One panel per test with a channel number `which` (0: q or sigma_a; 1: eps_v or p):
+    data, posterior-median curve and 94 % predictive band against eps_a."""
+    from .plots import _pyplot, _save
+
+    preds = [p for p in preds if len(p["channels"]) > which]
+    if not preds:
+        return False
+    plt = _pyplot()
+    cols = min(5, len(preds))
+    rows = -(-len(preds) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.1 * cols, 2.6 * rows), squeeze=False,
+                             constrained_layout=True)
+    for ax, pr in zip(axes.ravel(), preds, strict=False):
+        c = pr["channels"][which]
+        label, scale = LABELS[c]
+        x = 100 * np.abs(pr["eps_a"])
+        ax.plot(x, scale * pr[f"{c}_data"], ".", ms=3, color="k", label="data")
+        if f"{c}_median" in pr:
+            ax.fill_between(x, scale * pr[f"{c}_lo"], scale * pr[f"{c}_hi"], alpha=0.3,
+                            label="94 % predictive")
+            ax.plot(x, scale * pr[f"{c}_median"], "-", label="posterior median")
+        role = "fit" if pr["test"] in fitted else "held out"
+        fail = f", {pr['failed_share']:.0%} failed" if pr["failed_share"] > 0 else ""
+        ax.set_title(f"{pr['test']} ({role}) p0 {pr['p0_kpa']:.0f}, e0 {pr['e0']:.3f}{fail}",
+                     fontsize=7)
+        ax.set_ylabel(label, fontsize=7)
+        ax.tick_params(labelsize=6)
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(preds):]:
+        ax.axis("off")
+    axes[0, 0].legend(fontsize=6)
+    fig.suptitle(f"{title}: against axial strain eps_a [%]", fontsize=9)
+    _save(fig, path)
+    return True
+
+
+def _pair_figure(run_dir: Path, names: list[str], path: Path) -> None:
+    import arviz as az
+
+    from .plots import _pyplot, _save
+
+    _pyplot()
+    dt = az.from_netcdf(str(run_dir / "posterior.nc"))
+    axes = az.plot_pair(dt, var_names=names, kind="scatter", marginals=True,
+                        scatter_kwargs={"alpha": 0.2, "ms": 2}, figsize=(2.2 * len(names),) * 2)
+    _save(np.asarray(axes).ravel()[0].figure, path)
+
+
+def report_job(name: str, run_dir: Path, dest: Path) -> dict:
+    """Figures, metrics and copies of the run's outputs for one bundled job."""
+    import shutil
+
+    from .io import atomic_write
+    from .job import load_job
+
+    job = load_job(JOBS_DIR / name / "job.toml", output=run_dir)
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in ("report.html", "summary.csv", "params_fitted.json", "diagnostics.json"):
+        shutil.copy2(run_dir / f, dest / f)
+    preds = predictive(job, run_dir, [*job.tests, *job.holdout])
+    fitted = {t.name for t in job.tests}
+    _band_figure(preds, fitted, 0, f"{name}: q (oedometer: sigma_a')", dest / "q_curves.png")
+    _band_figure(preds, fitted, 1, f"{name}: eps_v (drained), p' (undrained)",
+                 dest / "second_curves.png")
+    _pair_figure(run_dir, job.free, dest / "pair.png")
+    rows = []
+    for p in preds:
+        first = p["channels"][0]
+        row = {"test": p["test"], "kind": p["kind"],
+               "role": "fit" if p["test"] in fitted else "held out", "p0_kpa": p["p0_kpa"],
+               "e0": p["e0"], "failed_share": p["failed_share"],
+               "stress_channel": first, "stress_rmse_kpa": p.get(f"{first}_rmse", np.nan),
+               "stress_coverage": p.get(f"{first}_coverage", np.nan)}
+        for c in ("q", "eps_v", "p", "sigma_a"):
+            row[f"{c}_rmse"] = p.get(f"{c}_rmse", np.nan)
+            row[f"{c}_coverage"] = p.get(f"{c}_coverage", np.nan)
+        rows.append(row)
+    metrics = pd.DataFrame(rows)
+    atomic_write(dest / "metrics.csv", lambda t: metrics.to_csv(t, index=False))
+    loo, _ = loo_table(run_dir)
+    k = np.asarray(loo.pareto_k)
+    diag = json.loads((run_dir / "diagnostics.json").read_text())
+    held = metrics[metrics.role == "held out"]
+    return {"job": name, "model": job.model, "set": JOBS[name][0], "verdict": diag["verdict"],
+            "failed": "; ".join(diag["failed"]), "rhat_max": diag["rhat_max"],
+            "ess_bulk_min": diag["ess_bulk_min"], "divergences": diag["divergences"],
+            "elpd_loo": float(loo.elpd_loo), "elpd_loo_se": float(loo.se),
+            "p_loo": float(loo.p_loo), "pareto_k_gt_0.7": int(np.sum(k > 0.7)),
+            "points": int(k.size),
+            "stress_rmse_fit_kpa": float(metrics[metrics.role == "fit"].stress_rmse_kpa.mean()),
+            "stress_rmse_heldout_kpa": float(held.stress_rmse_kpa.mean()) if len(held)
+            else np.nan,
+            "stress_coverage_fit": float(metrics[metrics.role == "fit"].stress_coverage.mean()),
+            "stress_coverage_heldout": float(held.stress_coverage.mean()) if len(held)
+            else np.nan,
+            "eps_v_coverage_heldout": float(held.eps_v_coverage.mean()) if len(held)
+            else np.nan, "heldout_failed_share": float(held.failed_share.mean()) if len(held)
+            else np.nan, "sampling_s": diag["sampling_seconds"]}
+
+
+def failed_job(name: str, job, reason: str, dest: Path) -> dict:
+    """The row of a job that has no finite posterior, with the evidence: for each fitted
+    test, how often and how its solve fails over prior draws (`prior_failures.csv`)."""
+    from .infer import build_problem, failure_table, latent_keys, prior_draws
+    from .io import atomic_write
+
+    prob = build_problem(job)
+    tab = failure_table(prob, prior_draws(prob, latent_keys(prob), 256, job.seed))
+    dest.mkdir(parents=True, exist_ok=True)
+    atomic_write(dest / "prior_failures.csv", lambda t: tab.to_csv(t, index=False))
+    return {"job": name, "model": job.model, "set": JOBS[name][0],
+            "verdict": "failed: no finite posterior", "failed": reason.split(": ", 1)[-1],
+            "prior_draws_all_tests_ok": None}
+
+
+def compare_variants(runs: dict[str, Path]) -> pd.DataFrame:
+    """`az.compare` of the variants fitted to the same data (LOO, with its standard error)."""
+    import arviz as az
+
+    rows = []
+    for set_name in SETS:
+        named = {JOBS[j][1]: loo_table(runs[j])[1] for j in runs if JOBS[j][0] == set_name}
+        if len(named) < 2:
+            continue
+        cmp = az.compare(named, ic="loo", var_name="all")
+        for model, r in cmp.iterrows():
+            rows.append({"set": set_name, "model": model, "rank": int(r["rank"]),
+                         "elpd_loo": float(r["elpd_loo"]), "p_loo": float(r["p_loo"]),
+                         "elpd_diff": float(r["elpd_diff"]), "dse": float(r["dse"]),
+                         "se": float(r["se"]), "warning": bool(r["warning"])})
+    return pd.DataFrame(rows)
+
+
+def index_html(rows: pd.DataFrame, cmp: pd.DataFrame) -> str:
+    import html
+
+    def table(df: pd.DataFrame) -> str:
+        return df.to_html(index=False, float_format=lambda x: f"{x:.4g}", border=0)
+
+    def section(r) -> str:
+        head = (f"<h2>{html.escape(r.job)}</h2><p>verdict <b>{html.escape(r.verdict)}</b> "
+                f"{html.escape(str(r.failed))}")
+        if r.verdict.startswith("failed: no finite"):
+            return head + (f"; <a href='{r.job}/prior_failures.csv'>failures over 256 prior "
+                           "draws</a></p>")
+        return head + (f"; <a href='{r.job}/report.html'>full report</a>, "
+                       f"<a href='{r.job}/metrics.csv'>metrics</a>, "
+                       f"<a href='{r.job}/params_fitted.json'>params_fitted.json</a></p>"
+                       f"<img src='{r.job}/q_curves.png' width='100%'>"
+                       f"<img src='{r.job}/second_curves.png' width='100%'>"
+                       f"<img src='{r.job}/pair.png' width='45%'>")
+
+    parts = [section(r) for r in rows.itertuples()]
+    return ("<!doctype html><html><head><meta charset='utf-8'><title>KFS calibration</title>"
+            "<style>body{font-family:sans-serif;max-width:1400px;margin:auto}"
+            "td,th{padding:2px 8px}</style></head><body>"
+            "<h1>GSH on Karlsruhe fine sand (Wichtmann &amp; Triantafyllidis 2016)</h1>"
+            "<p>Read <a href='README.md'>README.md</a> for what fits and what does not.</p>"
+            f"<h2>Jobs</h2>{table(rows)}<h2>Model comparison (PSIS-LOO)</h2>"
+            f"{table(cmp) if len(cmp) else '<p>fewer than two variants run</p>'}"
+            + "".join(parts) + "</body></html>")
+
+
+def run(out: str | Path | None = None, only: list[str] | None = None, reuse: bool = False,
+        quick: bool = False) -> int:
+    """Run the bundled KFS jobs (or reuse complete runs) and write `reports/kfs/`."""
+    from .infer import run_job
+    from .io import UserError, atomic_write
+    from .job import load_job
+
+    dest = Path(out) if out else ROOT / "reports" / "kfs"
+    names = only or list(JOBS)
+    for n in names:
+        if n not in JOBS:
+            raise UserError(f"unknown KFS job '{n}' (choose from {', '.join(JOBS)})")
+    runs, rows = {}, []
+    for n in names:
+        job = load_job(JOBS_DIR / n / "job.toml", output=ROOT / "runs" / n)
+        if quick:
+            job.sampler.update(warmup=min(job.warmup, 100), samples=min(job.samples, 100))
+        done = (job.output / "diagnostics.json").is_file()
+        if not (reuse and done):
+            print(f"gsh literature: running {n} ({len(job.tests)} fitted, "
+                  f"{len(job.holdout)} held out)", flush=True)
+            try:
+                run_job(job)
+            except UserError as exc:  # no finite posterior: reported, not hidden
+                rows.append(failed_job(n, job, str(exc), dest / n))
+                print(f"  {n}: FAILED: {exc}", flush=True)
+                continue
+        runs[n] = Path(job.output)
+        rows.append(report_job(n, runs[n], dest / n))
+        r = rows[-1]
+        print(f"  {n}: verdict {r['verdict']}; elpd_loo {r['elpd_loo']:.1f} +- "
+              f"{r['elpd_loo_se']:.1f}; stress RMSE fit {r['stress_rmse_fit_kpa']:.1f} kPa, "
+              f"held out {r['stress_rmse_heldout_kpa']:.1f} kPa; held-out stress coverage "
+              f"{r['stress_coverage_heldout']:.2f}", flush=True)
+    table = pd.DataFrame(rows)
+    cmp = compare_variants(runs)
+    atomic_write(dest / "jobs.csv", lambda t: table.to_csv(t, index=False))
+    atomic_write(dest / "comparison.csv", lambda t: cmp.to_csv(t, index=False))
+    atomic_write(dest / "index.html", lambda t: t.write_text(index_html(table, cmp)))
+    print(f"  wrote {dest}/index.html, jobs.csv, comparison.csv and one folder per job")
+    return 0

@@ -1,0 +1,169 @@
+"""Karlsruhe fine sand records: every original file loads and validates, the committed
+conversion is current, the stated conventions hold, and a tiny calibration runs."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.io import UserError
+from pipeline.kfs import (
+    SOURCE_FOLDERS,
+    convert_triaxial,
+    load_converted,
+    read_all,
+    read_dat,
+    validate_oedometer,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+KFS = ROOT / "data" / "literature" / "kfs"
+ORIGINAL = KFS / "original"
+
+
+@pytest.fixture(scope="module")
+def records():
+    return read_all(ORIGINAL)
+
+
+def test_every_file_of_the_four_folders_loads(records):
+    counts = {}
+    for t in records:
+        counts[t.source.split("/")[0]] = counts.get(t.source.split("/")[0], 0) + 1
+    files = {f: len(list((ORIGINAL / f).glob("*.dat"))) for f in SOURCE_FOLDERS}
+    assert counts == files
+    assert files == {"TMD-all": 25, "TMU-all": 12, "TMU-MT-AP-all": 12, "OE-all": 12}
+
+
+def test_committed_conversion_is_current_and_hashes_match(records):
+    table = pd.read_csv(KFS / "tests.csv")
+    assert list(table.test) == [t.name for t in records]
+    for t in records:
+        df, meta = load_converted(KFS, t.name)
+        np.testing.assert_allclose(df[t.curve.columns].to_numpy(), t.curve.to_numpy(),
+                                   rtol=1e-7, atol=1e-9)
+        digest = hashlib.sha256((ORIGINAL / t.source).read_bytes()).hexdigest()
+        assert meta["sha256"] == digest
+
+
+def test_drained_strains_are_engineering_and_converted_to_natural(records):
+    """The void ratio in the file is an independent record of the volume: with natural
+    eps_v, `e = (1 + e0) exp(-eps_v) - 1` exactly; raw percent values read as natural
+    strains would miss it by up to 1e-2 on dense specimens."""
+    for t in (r for r in records if r.kind == "drained_triaxial"):
+        c = t.curve
+        e0 = c.e.iloc[0]
+        np.testing.assert_allclose((1 + e0) * np.exp(-c.eps_v) - 1, c.e, atol=1e-8)
+    dense = next(r for r in records if r.name == "TMD16")
+    raw = read_dat(ORIGINAL / dense.source, SOURCE_FOLDERS["TMD-all"][1])
+    wrong = (1 + raw.e[0]) * np.exp(-raw.epsv / 100) - 1
+    assert np.max(np.abs(wrong - raw.e)) > 5e-3
+
+
+def test_initial_states_and_directions(records):
+    by = {r.name: r for r in records}
+    assert by["TMD1"].e0 == pytest.approx(0.9961) and by["TMD1"].p0_kpa == pytest.approx(51.3)
+    assert by["TMU7"].direction == "extension" and by["TMU7"].curve.q_kpa.iloc[-1] < 0
+    assert by["TMU1"].direction == "compression" and (by["TMU1"].curve.eps_v == 0).all()
+    assert by["TMU-MT1"].e0 is None  # no void ratio published for these
+    oe = by["OE1"].curve
+    assert (np.diff(oe.sigma_a_kpa) < 0).any()  # the unload-reload loop is kept
+    assert oe.sigma_a_kpa.max() == pytest.approx(407.089)
+
+
+def test_malformed_record_names_file_and_row(tmp_path):
+    f = tmp_path / "TMD99.dat"
+    f.write_text("a b c\n[%] [%] [%]\n\n1 2 3\n4 5\n")
+    with pytest.raises(UserError, match=r"TMD99.dat: row 5: 2 columns, expected 3"):
+        read_dat(f, ("a", "b", "c"))
+
+
+def test_oedometer_validation_refuses_negative_stress():
+    df = pd.DataFrame({"eps_a": [0.0, 0.01, 0.02], "eps_v": [0.0, 0.01, 0.02],
+                       "sigma_a_kpa": [0.0, -1.0, 3.0], "e": [0.9, 0.88, 0.86]})
+    with pytest.raises(UserError, match="row 3: negative stress"):
+        validate_oedometer(df, "x.csv")
+
+
+def test_undrained_records_keep_strictly_increasing_strain():
+    raw = pd.DataFrame({"eps1": [0.0, 0.0, 0.005, 0.02, 0.02, 0.5], "u": 0.0, "p": 100.0,
+                        "q": [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]})
+    out = convert_triaxial(raw, "undrained_triaxial")
+    # 0.005 % is below the 0.01 % thinning step; the repeated 0.02 % reading is dropped
+    assert list(out.q_kpa) == [0.0, 3.0, 5.0]
+
+
+def test_holdout_tests_are_parsed_apart(tmp_path):
+    from pipeline.job import load_job
+    from pipeline.literature import job_toml
+
+    path = tmp_path / "job.toml"
+    text = job_toml("kfs-drained-seed").replace("../../literature/kfs/", f"{KFS}/")
+    path.write_text(text)
+    job = load_job(path)
+    assert len(job.tests) == 10 and len(job.holdout) == 15
+    assert not {t.name for t in job.tests} & {t.name for t in job.holdout}
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("holdout = true\n", "").replace(
+        'direction = "compression"\n', 'direction = "compression"\nholdout = true\n'))
+    with pytest.raises(UserError, match="every test is 'holdout'"):
+        load_job(bad)
+
+
+def test_smoke_calibration_on_one_kfs_test(tmp_path):
+    """One measured curve, two free parameters, a few draws: the real-data path (MAP,
+    NUTS, outputs, held-out prediction, LOO) runs end to end and says what it found."""
+    import json
+
+    from pipeline.infer import run_job
+    from pipeline.job import load_job
+    from pipeline.literature import loo_table, predictive
+
+    job_text = f"""
+[job]
+name = "kfs-smoke"
+model = "seed"
+points = 11
+[[tests]]
+name = "TMD2"
+file = "{KFS}/curves/TMD2.csv"
+kind = "drained_triaxial"
+p0_kpa = 100.133
+e0 = 0.9753
+[[tests]]
+name = "TMD3"
+file = "{KFS}/curves/TMD3.csv"
+kind = "drained_triaxial"
+p0_kpa = 201.833
+e0 = 0.9751
+holdout = true
+[params]
+free = ["lambda", "lambda1"]
+[params.fixed]
+rho_cp = 1580.2
+rho_lp = 1290.2
+xi = 1.0
+[sampler]
+chains = 1
+warmup = 40
+samples = 40
+map_starts = 8
+map_steps = 20
+"""
+    path = tmp_path / "job.toml"
+    path.write_text(job_text)
+    job = load_job(path, output=tmp_path / "run")
+    out = run_job(job, progress=False)
+    fitted = json.loads((out / "params_fitted.json").read_text())
+    assert set(fitted["parameters"]) == {"lambda", "lambda1"}
+    assert (out / "report.html").stat().st_size > 10_000
+    pred = predictive(job, out, job.holdout, draws=20)
+    assert pred[0]["test"] == "TMD3" and 0.0 <= pred[0]["failed_share"] <= 1.0
+    if pred[0]["failed_share"] < 1.0:
+        assert pred[0]["q_rmse"] > 0 and 0.0 <= pred[0]["q_coverage"] <= 1.0
+    loo, _ = loo_table(out)
+    assert loo.n_data_points == 2 * 11
