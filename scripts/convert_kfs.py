@@ -32,12 +32,13 @@ DEST = ROOT / "data" / "literature" / "kfs"
 def main(src: Path) -> int:
     tests = read_all(src)
     orig = DEST / "original"
-    if orig.exists():
-        shutil.rmtree(orig)
-    for folder in SOURCE_FOLDERS:
-        shutil.copytree(src / folder, orig / folder)
-    for f in (TMD_PROGRAMME, TMU_CONDITIONS, "README.md"):
-        shutil.copy2(src / f, orig / f)
+    if src.resolve() != orig.resolve():  # converting from the committed copy keeps it
+        if orig.exists():
+            shutil.rmtree(orig)
+        for folder in SOURCE_FOLDERS:
+            shutil.copytree(src / folder, orig / folder)
+        for f in (TMD_PROGRAMME, TMU_CONDITIONS, "README.md"):
+            shutil.copy2(src / f, orig / f)
     curves = DEST / "curves"
     curves.mkdir(parents=True, exist_ok=True)
     for t in tests:

@@ -167,3 +167,44 @@ map_steps = 20
         assert pred[0]["q_rmse"] > 0 and 0.0 <= pred[0]["q_coverage"] <= 1.0
     loo, _ = loo_table(out)
     assert loo.n_data_points == 2 * 11
+
+
+def test_a_model_that_cannot_describe_a_test_is_reported_not_sampled(tmp_path):
+    """Where every starting point has a test whose solve fails, the run stops with one line
+    naming the test, the failure and where it happens, and writes no output folder. The
+    prior is pinned (scale 1e-6) at a point where the seed model is checked to leave the
+    convex region on TMU5 (undrained shear, DESIGN.md section 1)."""
+    import models
+    from pipeline.infer import run_job
+    from pipeline.job import load_job
+
+    fixed = {"rho_cp": 1580.2, "rho_lp": 1290.2}
+    p = models.make_params(fixed)
+    scene = models.make_scene("undrained_triaxial", 200.032, 0.946, eps_a_max=0.3, n=11)
+    assert models.Status(int(models.simulate(p, scene).status)) == models.Status.YIELD
+    (tmp_path / "job.toml").write_text(f"""
+[job]
+name = "kfs-undrained-seed-smoke"
+model = "seed"
+points = 11
+[[tests]]
+name = "TMU5"
+file = "{KFS}/curves/TMU5.csv"
+kind = "undrained_triaxial"
+p0_kpa = 200.032
+e0 = 0.946
+[params]
+free = ["lambda"]
+[params.fixed]
+rho_cp = 1580.2
+rho_lp = 1290.2
+[params.priors.lambda]
+scale = 1e-6
+[sampler]
+map_starts = 8
+""")
+    job = load_job(tmp_path / "job.toml", output=tmp_path / "run")
+    with pytest.raises(UserError, match=r"no finite posterior at any of 8 starting points "
+                                        r"TMU5 fails at 100% \(yield, median eps_a"):
+        run_job(job, progress=False)
+    assert not (tmp_path / "run").exists()

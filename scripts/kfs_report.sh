@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# Regenerate reports/kfs/ from the original Karlsruhe fine sand files: conversion, the
+# bundled job files, the six calibrations and their reports (about 1-2 h on 2 cores).
+# Extra arguments go to `gsh literature` (e.g. --reuse, --only kfs-drained-seed).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+SRC="${KFS_SOURCE:-../shared/data/kfs}"
+if [ -d "$SRC" ]; then
+    .venv/bin/python scripts/convert_kfs.py "$SRC"
+else  # a clone without the shared folder: convert from the committed originals
+    .venv/bin/python scripts/convert_kfs.py data/literature/kfs/original
+fi
+.venv/bin/python -c "from pipeline.literature import write_jobs; write_jobs()"
+.venv/bin/gsh literature --out reports/kfs "$@"
