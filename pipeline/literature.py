@@ -214,12 +214,10 @@ def _pair_figure(run_dir: Path, names: list[str], path: Path) -> None:
     import arviz as az
 
     from .plots import _pyplot, _save
+    from .report import pair_figure
 
     _pyplot()
-    dt = az.from_netcdf(str(run_dir / "posterior.nc"))
-    axes = az.plot_pair(dt, var_names=names, kind="scatter", marginals=True,
-                        scatter_kwargs={"alpha": 0.2, "ms": 2}, figsize=(2.2 * len(names),) * 2)
-    _save(np.asarray(axes).ravel()[0].figure, path)
+    _save(pair_figure(az.from_netcdf(str(run_dir / "posterior.nc")), names), path)
 
 
 def report_job(name: str, run_dir: Path, dest: Path) -> dict:
@@ -260,8 +258,9 @@ def report_job(name: str, run_dir: Path, dest: Path) -> dict:
     return {"job": name, "model": job.model, "set": JOBS[name][0], "verdict": diag["verdict"],
             "failed": "; ".join(diag["failed"]), "rhat_max": diag["rhat_max"],
             "ess_bulk_min": diag["ess_bulk_min"], "divergences": diag["divergences"],
-            "elpd_loo": float(loo.elpd_loo), "elpd_loo_se": float(loo.se),
-            "p_loo": float(loo.p_loo), "pareto_k_gt_0.7": int(np.sum(k > 0.7)),
+            "elpd_loo": float(loo.elpd), "elpd_loo_se": float(loo.se),
+            "p_loo": float(loo.p), "pareto_k_threshold": float(loo.good_k),
+            "pareto_k_bad": int(np.sum(k > loo.good_k)),
             "points": int(k.size),
             "stress_rmse_fit_kpa": float(metrics[metrics.role == "fit"].stress_rmse_kpa.mean()),
             "stress_rmse_heldout_kpa": float(held.stress_rmse_kpa.mean()) if len(held)
@@ -301,9 +300,10 @@ def compare_variants(runs: dict[str, Path]) -> pd.DataFrame:
         cmp = az.compare(named, ic="loo", var_name="all")
         for model, r in cmp.iterrows():
             rows.append({"set": set_name, "model": model, "rank": int(r["rank"]),
-                         "elpd_loo": float(r["elpd_loo"]), "p_loo": float(r["p_loo"]),
-                         "elpd_diff": float(r["elpd_diff"]), "dse": float(r["dse"]),
-                         "se": float(r["se"]), "warning": bool(r["warning"])})
+                         "elpd_loo": float(r["elpd"]), "se": float(r["se"]),
+                         "p_loo": float(r["p"]), "elpd_diff": float(r["elpd_diff"]),
+                         "dse": float(r["dse"]), "p_worse": r.get("p_worse"),
+                         "diagnostic": str(r.get("diag_diff") or r.get("diag_elpd") or "")})
     return pd.DataFrame(rows)
 
 

@@ -160,6 +160,32 @@ def _png(fig) -> str:
     return base64.b64encode(buf.getvalue()).decode()
 
 
+def pair_figure(dt, names: list[str]):
+    """Pair plot of the posterior draws of `names`: marginals on the diagonal, scatter
+    below it."""
+    import matplotlib.pyplot as plt
+
+    k = len(names)
+    fig, axes = plt.subplots(k, k, figsize=(2.2 * k, 2.2 * k), squeeze=False,
+                             constrained_layout=True)
+    for i, a in enumerate(names):
+        for j, b in enumerate(names):
+            ax = axes[i, j]
+            xa = np.asarray(dt.posterior[a].values).ravel()
+            xb = np.asarray(dt.posterior[b].values).ravel()
+            if i == j:
+                ax.hist(xa, bins=30)
+            elif i > j:
+                ax.plot(xb, xa, ".", ms=1, alpha=0.4)
+            else:
+                ax.axis("off")
+            if i == k - 1:
+                ax.set_xlabel(b)
+            if j == 0:
+                ax.set_ylabel(a)
+    return fig
+
+
 def figures(prob, dt) -> dict[str, str]:
     """Trace, pair and posterior predictive figures as base64 PNGs."""
     import matplotlib
@@ -183,25 +209,8 @@ def figures(prob, dt) -> dict[str, str]:
     axes[0, 1].set_title("marginal per chain")
     out["trace"] = _png(fig)
     plt.close(fig)
-    k = len(prob.spec.free)
-    if k >= 2:
-        fig, axes = plt.subplots(k, k, figsize=(2.2 * k, 2.2 * k), squeeze=False,
-                                 constrained_layout=True)
-        for i, a in enumerate(prob.spec.free):
-            for j, b in enumerate(prob.spec.free):
-                ax = axes[i, j]
-                xa = np.asarray(dt.posterior[a].values).ravel()
-                xb = np.asarray(dt.posterior[b].values).ravel()
-                if i == j:
-                    ax.hist(xa, bins=30)
-                elif i > j:
-                    ax.plot(xb, xa, ".", ms=1, alpha=0.4)
-                else:
-                    ax.axis("off")
-                if i == k - 1:
-                    ax.set_xlabel(b)
-                if j == 0:
-                    ax.set_ylabel(a)
+    if len(prob.spec.free) >= 2:
+        fig = pair_figure(dt, list(prob.spec.free))
         out["pair"] = _png(fig)
         plt.close(fig)
     T = len(prob.scenes)
