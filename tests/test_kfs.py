@@ -205,6 +205,7 @@ map_starts = 8
 """)
     job = load_job(tmp_path / "job.toml", output=tmp_path / "run")
     with pytest.raises(UserError, match=r"no finite posterior at any of 8 starting points "
-                                        r"TMU5 fails at 100% \(yield, median eps_a"):
+                                        r"\(prior median and draws\): TMU5 fails at 100% "
+                                        r"\(yield, median eps_a"):
         run_job(job, progress=False)
     assert not (tmp_path / "run").exists()
