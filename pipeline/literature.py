@@ -297,7 +297,7 @@ def compare_variants(runs: dict[str, Path]) -> pd.DataFrame:
         named = {JOBS[j][1]: loo_table(runs[j])[1] for j in runs if JOBS[j][0] == set_name}
         if len(named) < 2:
             continue
-        cmp = az.compare(named, ic="loo", var_name="all")
+        cmp = az.compare(named, var_name="all")  # PSIS-LOO
         for model, r in cmp.iterrows():
             rows.append({"set": set_name, "model": model, "rank": int(r["rank"]),
                          "elpd_loo": float(r["elpd"]), "se": float(r["se"]),
