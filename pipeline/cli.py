@@ -205,7 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     lp.add_argument("--out", default=None, help="report folder (default reports/kfs)")
     lp.add_argument("--only", nargs="+", default=None, help="run only these bundled jobs")
     lp.add_argument("--reuse", action="store_true",
-                    help="reuse complete runs in runs/<job> instead of sampling again")
+                    help="reuse complete runs in runs/<job> (and their figures and metrics "
+                    "where newer than the run) instead of sampling again")
     lp.add_argument("--quick", action="store_true", help="at most 100 warmup + 100 draws")
     lp.set_defaults(func=cmd_literature)
 

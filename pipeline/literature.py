@@ -220,8 +220,10 @@ def _pair_figure(run_dir: Path, names: list[str], path: Path) -> None:
     _save(pair_figure(az.from_netcdf(str(run_dir / "posterior.nc")), names), path)
 
 
-def report_job(name: str, run_dir: Path, dest: Path) -> dict:
-    """Figures, metrics and copies of the run's outputs for one bundled job."""
+def report_job(name: str, run_dir: Path, dest: Path, redraw: bool = True) -> dict:
+    """Figures, metrics and copies of the run's outputs for one bundled job, and its row of
+    the jobs table. `redraw=False` keeps figures and metrics already in `dest` that are
+    newer than the run (the predictive pass is the expensive part)."""
     import shutil
 
     from .io import atomic_write
@@ -229,6 +231,10 @@ def report_job(name: str, run_dir: Path, dest: Path) -> dict:
 
     job = load_job(JOBS_DIR / name / "job.toml", output=run_dir)
     dest.mkdir(parents=True, exist_ok=True)
+    current = (dest / "metrics.csv").is_file() and (
+        (dest / "metrics.csv").stat().st_mtime > (run_dir / "posterior.nc").stat().st_mtime)
+    if not redraw and current:
+        return _job_row(name, job, run_dir, pd.read_csv(dest / "metrics.csv"))
     for f in ("report.html", "summary.csv", "params_fitted.json", "diagnostics.json"):
         shutil.copy2(run_dir / f, dest / f)
     preds = predictive(job, run_dir, [*job.tests, *job.holdout])
@@ -251,6 +257,10 @@ def report_job(name: str, run_dir: Path, dest: Path) -> dict:
         rows.append(row)
     metrics = pd.DataFrame(rows)
     atomic_write(dest / "metrics.csv", lambda t: metrics.to_csv(t, index=False))
+    return _job_row(name, job, run_dir, metrics)
+
+
+def _job_row(name: str, job, run_dir: Path, metrics: pd.DataFrame) -> dict:
     loo, _ = loo_table(run_dir)
     k = np.asarray(loo.pareto_k)
     diag = json.loads((run_dir / "diagnostics.json").read_text())
@@ -365,7 +375,7 @@ def run(out: str | Path | None = None, only: list[str] | None = None, reuse: boo
                 print(f"  {n}: FAILED: {exc}", flush=True)
                 continue
         runs[n] = Path(job.output)
-        rows.append(report_job(n, runs[n], dest / n))
+        rows.append(report_job(n, runs[n], dest / n, redraw=not (reuse and done)))
         r = rows[-1]
         print(f"  {n}: verdict {r['verdict']}; elpd_loo {r['elpd_loo']:.1f} +- "
               f"{r['elpd_loo_se']:.1f}; stress RMSE fit {r['stress_rmse_fit_kpa']:.1f} kPa, "
