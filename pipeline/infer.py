@@ -182,6 +182,19 @@ def prior_failures(prob: Problem, starts: np.ndarray, n: int = 64) -> str:
         f"; and {len(bad) - 6} more tests" if len(bad) > 6 else "")
 
 
+def simulate_draws(prob: Problem, scene, values: dict):
+    """`simulate` of one scene for every parameter draw in `values` (canonical names ->
+    arrays), one compiled, vmapped call with the problem's solver for the scene."""
+    import jax
+
+    from models.integrate import simulate
+    from models.likelihood import solver_for, with_values
+
+    solver = solver_for(prob.spec, scene)
+    return jax.jit(jax.vmap(lambda v: simulate(with_values(prob.base, v), scene, solver)))(
+        values)
+
+
 def failure_table(prob: Problem, latents: np.ndarray):
     """Per test: the share of the latent points (rows, `latent_keys` order) at which its
     solve fails, the commonest failure status and the median axial strain of failure."""
@@ -189,8 +202,7 @@ def failure_table(prob: Problem, latents: np.ndarray):
     import jax.numpy as jnp
     import pandas as pd
 
-    from models.integrate import simulate
-    from models.likelihood import constrain, solver_for, with_values
+    from models.likelihood import constrain
     from models.status import Status
 
     keys = latent_keys(prob)
@@ -198,9 +210,7 @@ def failure_table(prob: Problem, latents: np.ndarray):
     vals = jax.vmap(lambda zz: constrain(prob.spec, zz, prob.base))(z)
     rows = []
     for t, scene in zip(prob.job.tests, prob.scenes, strict=True):
-        solver = solver_for(prob.spec, scene)
-        res = jax.jit(jax.vmap(lambda v: simulate(with_values(prob.base, v), scene,  # noqa: B023
-                                                  solver)))(vals)  # noqa: B023
+        res = simulate_draws(prob, scene, vals)
         st = np.asarray(res.status)
         bad = st != Status.OK
         common = np.bincount(st[bad]).argmax() if bad.any() else 0

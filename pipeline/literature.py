@@ -109,13 +109,11 @@ def predictive(job, run_dir: Path, tests, draws: int = 200, seed: int = 0) -> li
     left out of the bands.
     """
     import arviz as az
-    import jax
 
-    from models.integrate import simulate
-    from models.likelihood import CHANNELS, OBSERVED, solver_for, with_values
+    from models.likelihood import CHANNELS, OBSERVED
     from models.status import Status
 
-    from .infer import build_problem, scene_of_test
+    from .infer import build_problem, scene_of_test, simulate_draws
 
     prob = build_problem(job)
     post = az.from_netcdf(str(run_dir / "posterior.nc")).posterior
@@ -130,9 +128,7 @@ def predictive(job, run_dir: Path, tests, draws: int = 200, seed: int = 0) -> li
     out = []
     for t in tests:
         scene, _, r = scene_of_test(job, t, prob.base, prob.spec)
-        solver = solver_for(prob.spec, scene)
-        res = jax.jit(jax.vmap(lambda v: simulate(with_values(prob.base, v), scene,  # noqa: B023
-                                                  solver)))(vals)  # noqa: B023
+        res = simulate_draws(prob, scene, vals)
         good = np.asarray(res.status == Status.OK)
         row = {"test": t.name, "kind": t.kind, "p0_kpa": t.p0_kpa, "e0": t.e0,
                "channels": OBSERVED[t.kind], "eps_a": r.eps_a.to_numpy(),
