@@ -165,7 +165,7 @@ class Channel:
     """An observed quantity: its curve column, unit, noise site and noise prior scale."""
 
     name: str  # site prefix: `<name>_<group>`
-    column: str  # curve column (pipeline/data.py schema)
+    column: str  # curve column (pipeline/data/curves.py schema)
     unit: str
     sigma: str  # noise scale site
     sigma_prior: float  # half-normal scale of the noise

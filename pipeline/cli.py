@@ -12,7 +12,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from .io import UserError
+from pipeline.io import UserError
 
 
 def _solver_args(ap: argparse.ArgumentParser) -> None:
@@ -49,8 +49,7 @@ def cmd_simulate(args) -> int:
     import jax
 
     import models
-
-    from .io import load_params, load_scene, result_frame, write_csv
+    from pipeline.io import load_params, load_scene, result_frame, write_csv
 
     params, cap = load_params(args.params, model=args.model)
     scene = load_scene(args.scene, params, model=args.model, cap=cap)
@@ -70,7 +69,7 @@ def cmd_simulate(args) -> int:
     df = result_frame(res, upto=k)
     write_csv(df, args.out)
     if args.plot:
-        from .plots import plot_curves
+        from pipeline.plots import plot_curves
 
         plot_curves({Path(args.scene).stem: df}, args.plot)
     print(f"{scene.kind} ({scene.terms.label()}, model {scene.terms.model}), solver {solver.name}: "
@@ -82,12 +81,9 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-DEFAULT_JOB = Path(__file__).resolve().parents[1] / "data/jobs/synthetic-drained/job.toml"
-
-
 def cmd_infer(args) -> int:
-    from .infer import run_job
-    from .job import load_job
+    from pipeline.calibration.infer import run_job
+    from pipeline.calibration.job import DEFAULT_JOB, load_job
 
     path = Path(args.job) if args.job else DEFAULT_JOB
     if args.job is None:
@@ -113,7 +109,7 @@ def cmd_infer(args) -> int:
 
 
 def cmd_synth(args) -> int:
-    from .synth import make_synthetic
+    from pipeline.data.synth import make_synthetic
 
     out = make_synthetic(args.params, args.scene, args.out, args.noise_q_kpa, args.noise_v,
                          args.seed, tuple(args.free.split(",")), args.model)
@@ -122,14 +118,14 @@ def cmd_synth(args) -> int:
 
 
 def cmd_batch(args) -> int:
-    from .batch import run_batch
+    from pipeline.calibration.batch import run_batch
 
     _, rows = run_batch(args.batch, scheduler=args.scheduler, workers=args.workers)
     return 1 if any(r["state"] == "failed" for r in rows) else 0
 
 
 def cmd_export(args) -> int:
-    from .export import export
+    from pipeline.data.export import export
 
     dest = export(args.run, args.format, args.out)
     print(f"wrote {dest}")
@@ -137,13 +133,13 @@ def cmd_export(args) -> int:
 
 
 def cmd_literature(args) -> int:
-    from . import literature
+    from pipeline.studies import literature
 
     return literature.run(args.out, only=args.only, reuse=args.reuse, quick=args.quick)
 
 
 def cmd_bench(args) -> int:
-    from . import bench
+    from pipeline.studies import bench
 
     return bench.run(args)
 
@@ -242,7 +238,7 @@ def _expose_cores() -> None:
 
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in flags and "jax" not in sys.modules:
-        from . import cpu_cores
+        from pipeline import cpu_cores
 
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={cpu_cores()}"
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .io import atomic_write
+from pipeline.io import atomic_write
 
 
 def plot_curves(curves: dict[str, pd.DataFrame], path: str | Path) -> None:

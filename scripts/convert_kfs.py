@@ -4,7 +4,7 @@
 
 Copies the original files byte for byte into `original/`, writes each record in the
 project's schema to `curves/<test>.csv`, the condition table `tests.csv` (with each
-original's SHA-256) and `provenance.json`. Conventions: `pipeline/kfs.py`.
+original's SHA-256) and `provenance.json`. Conventions: `pipeline/data/kfs.py`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pipeline.kfs import (  # noqa: E402
+from pipeline.data.kfs import (  # noqa: E402
     SOURCE_FOLDERS,
     TMD_PROGRAMME,
     TMU_CONDITIONS,
@@ -61,7 +61,7 @@ def main(src: Path) -> int:
         ],
         "material": {"rho_s": 2650.0, "d50_mm": 0.14, "Cu": 1.5, "e_min": 0.677,
                      "e_max": 1.054, "phi_c_deg": 33.1},
-        "converted_by": "scripts/convert_kfs.py (conventions in pipeline/kfs.py)",
+        "converted_by": "scripts/convert_kfs.py (conventions in pipeline/data/kfs.py)",
         "files": {str(p.relative_to(orig)): sha256(p)
                   for p in sorted(orig.rglob("*")) if p.is_file()},
     }

@@ -11,5 +11,5 @@ if [ -d "$SRC" ]; then
 else  # a clone without the shared folder: convert from the committed originals
     .venv/bin/python scripts/convert_kfs.py data/literature/kfs/original
 fi
-.venv/bin/python -c "from pipeline.literature import write_jobs; write_jobs()"
+.venv/bin/python -c "from pipeline.studies.literature import write_jobs; write_jobs()"
 .venv/bin/gsh literature --out reports/kfs "$@"

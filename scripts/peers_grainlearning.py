@@ -2,7 +2,7 @@
 
 GrainLearning (numpy < 2) and JAX (numpy >= 2) cannot share an environment, so the
 callback hands each iteration's whole ensemble to the project's evaluator in a separate
-process (`python -m pipeline.peers evaluate`, one batched call) and reads the curves
+process (`python -m pipeline.studies.peers evaluate`, one batched call) and reads the curves
 back. Each call's wall time and the evaluator's own timings are recorded, so the caller
 can separate process overhead (start, imports, compilation) from model evaluation.
 """
@@ -38,7 +38,7 @@ def main() -> int:
         src, dst = work / f"in{len(calls)}.npy", work / f"out{len(calls)}.npy"
         np.save(src, x)
         t0 = time.perf_counter()
-        subprocess.run([args.evaluator, "-m", "pipeline.peers", "evaluate", args.job,
+        subprocess.run([args.evaluator, "-m", "pipeline.studies.peers", "evaluate", args.job,
                         str(src), str(dst)], cwd=args.root, check=True)
         info = json.loads(dst.with_suffix(".json").read_text())
         calls.append({**info, "call_s": time.perf_counter() - t0})

@@ -95,7 +95,7 @@ def batch_dir(tmp_path_factory):
 def batch_run(batch_dir):
     """Killed (SIGKILL to the whole process group, Dask workers included) as soon as its
     first job is complete, then rerun to the end in this process."""
-    from pipeline.batch import run_batch
+    from pipeline.calibration.batch import run_batch
 
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "batch",
@@ -133,7 +133,7 @@ def test_batch_survives_a_kill_and_isolates_the_failing_job(batch_run):
 
 
 def test_rerun_skips_completed_jobs(batch_dir, batch_run):
-    from pipeline.batch import run_batch
+    from pipeline.calibration.batch import run_batch
 
     _, rows = run_batch(batch_dir / "batch.toml", log=lambda *a, **k: None)
     states = {r["job"]: r["state"] for r in rows}
@@ -141,7 +141,7 @@ def test_rerun_skips_completed_jobs(batch_dir, batch_run):
 
 
 def test_batch_file_errors_name_the_entry(tmp_path):
-    from pipeline.batch import load_batch
+    from pipeline.calibration.batch import load_batch
     from pipeline.io import UserError
 
     (tmp_path / "b.toml").write_text('[[jobs]]\nfile = "x.toml"\ncolour = 1\n')
@@ -154,7 +154,7 @@ def test_batch_file_errors_name_the_entry(tmp_path):
 
 
 def test_export_round_trips(batch_run, tmp_path):
-    from pipeline.export import export, read_hdf5
+    from pipeline.data.export import export, read_hdf5
 
     run = batch_run["out"] / "a"
     fitted = json.loads((run / "params_fitted.json").read_text())
@@ -186,7 +186,7 @@ def test_export_round_trips(batch_run, tmp_path):
 
 
 def test_export_errors(tmp_path):
-    from pipeline.export import export
+    from pipeline.data.export import export
     from pipeline.io import UserError
 
     with pytest.raises(UserError, match="not a completed run folder"):

@@ -4,9 +4,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.data import engineering_to_natural, load_curve, resample
+from pipeline.calibration.job import load_job
+from pipeline.data.curves import engineering_to_natural, load_curve, resample
 from pipeline.io import UserError
-from pipeline.job import load_job
 
 GOOD = pd.DataFrame({"eps_a": [0.0, 0.01, 0.02, 0.03], "eps_v": [0.0, 0.001, 0.002, 0.0025],
                      "q_kpa": [0.0, 50.0, 80.0, 90.0]})
@@ -98,7 +98,7 @@ def test_job_paths_are_relative_to_the_job(tmp_path):
 
 def test_job_solver_overrides_reach_the_likelihood(tmp_path):
     from models.likelihood import solver_for
-    from pipeline.infer import build_problem
+    from pipeline.calibration.infer import build_problem
 
     csv(tmp_path, GOOD)
     path = tmp_path / "job.toml"
@@ -112,7 +112,7 @@ def test_job_solver_overrides_reach_the_likelihood(tmp_path):
 
 
 def test_hdf5_store_round_trip_and_errors(tmp_path):
-    from pipeline.data import read_hdf5_metadata, write_curves_hdf5
+    from pipeline.data.curves import read_hdf5_metadata, write_curves_hdf5
 
     df = load_curve(csv(tmp_path, GOOD))
     meta = {"kind": "drained_triaxial", "p0_kpa": 100.0, "e0": 0.8, "provenance": "test"}
@@ -134,8 +134,8 @@ def test_hdf5_store_round_trip_and_errors(tmp_path):
 
 
 def test_job_reads_a_test_from_an_hdf5_store(tmp_path):
-    from pipeline.data import write_curves_hdf5
-    from pipeline.infer import build_problem
+    from pipeline.calibration.infer import build_problem
+    from pipeline.data.curves import write_curves_hdf5
 
     df = load_curve(csv(tmp_path, GOOD))
     write_curves_hdf5(tmp_path / "store.h5", {"T1": (df, {"kind": "drained_triaxial"})})

@@ -54,8 +54,8 @@ def tiny_run(tmp_path_factory):
     must resume from the checkpoint (no new MAP search, no new warmup)."""
     from numpyro.infer import MCMC
 
-    import pipeline.infer as infer
-    from pipeline.job import load_job
+    import pipeline.calibration.infer as infer
+    from pipeline.calibration.job import load_job
 
     tmp = tmp_path_factory.mktemp("infer")
     shutil.copy(BUNDLED / "drained_200kpa.csv", tmp)
@@ -120,7 +120,7 @@ def test_run_passes_its_diagnostics(tiny_run):
 
 
 def test_verdict_names_each_failed_threshold():
-    from pipeline.infer import verdict
+    from pipeline.calibration.diagnostics import verdict
 
     assert verdict(1.005, 450.0, 0, 0)["verdict"] == "pass"
     bad = verdict(1.2, 120.0, 3, 0)
@@ -146,7 +146,7 @@ def test_truth_inside_the_94_percent_interval(tiny_run):
 
 def test_failed_solve_is_an_infinite_potential_not_nan(tiny_run):
     from models.likelihood import make_potential
-    from pipeline.infer import build_problem
+    from pipeline.calibration.infer import build_problem
 
     job, _ = tiny_run
     prob = build_problem(job)

@@ -10,8 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.io import UserError
-from pipeline.kfs import (
+from pipeline.data.kfs import (
     SOURCE_FOLDERS,
     convert_triaxial,
     load_converted,
@@ -19,6 +18,7 @@ from pipeline.kfs import (
     read_dat,
     validate_oedometer,
 )
+from pipeline.io import UserError
 
 ROOT = Path(__file__).resolve().parent.parent
 KFS = ROOT / "data" / "literature" / "kfs"
@@ -98,8 +98,8 @@ def test_undrained_records_keep_strictly_increasing_strain():
 
 
 def test_holdout_tests_are_parsed_apart(tmp_path):
-    from pipeline.job import load_job
-    from pipeline.literature import job_toml
+    from pipeline.calibration.job import load_job
+    from pipeline.studies.literature import job_toml
 
     path = tmp_path / "job.toml"
     text = job_toml("kfs-drained-seed").replace("../../literature/kfs/", f"{KFS}/")
@@ -119,9 +119,9 @@ def test_smoke_calibration_on_one_kfs_test(tmp_path):
     NUTS, outputs, held-out prediction, LOO) runs end to end and says what it found."""
     import json
 
-    from pipeline.infer import run_job
-    from pipeline.job import load_job
-    from pipeline.literature import loo_table, predictive
+    from pipeline.calibration.infer import run_job
+    from pipeline.calibration.job import load_job
+    from pipeline.studies.literature import loo_table, predictive
 
     job_text = f"""
 [job]
@@ -175,8 +175,8 @@ def test_a_model_that_cannot_describe_a_test_is_reported_not_sampled(tmp_path):
     prior is pinned (scale 1e-6) at a point where the seed model is checked to leave the
     convex region on TMU5 (undrained shear, DESIGN.md section 1)."""
     import models
-    from pipeline.infer import run_job
-    from pipeline.job import load_job
+    from pipeline.calibration.infer import run_job
+    from pipeline.calibration.job import load_job
 
     fixed = {"rho_cp": 1580.2, "rho_lp": 1290.2}
     p = models.make_params(fixed)

@@ -13,7 +13,7 @@ import pytest
 
 import models
 from models.scenes import leg_intervals
-from pipeline.data import resample, strain_path
+from pipeline.data.curves import resample, strain_path
 
 
 def sigma_a(res) -> np.ndarray:
@@ -88,8 +88,8 @@ def test_undrained_likelihood_uses_q_and_p_not_eps_v(tmp_path):
     from scipy import stats
 
     from models.likelihood import make_potential
-    from pipeline.infer import build_problem, latent_keys
-    from pipeline.job import load_job
+    from pipeline.calibration.infer import build_problem, latent_keys
+    from pipeline.calibration.job import load_job
 
     p = models.make_params({"alpha1": 0.0})
     scene = models.make_scene("undrained_triaxial", 200.0, 0.8, eps_a_max=0.01, n=11)

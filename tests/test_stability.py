@@ -4,7 +4,7 @@ the expected one."""
 
 import pytest
 
-from pipeline.stability import cases, float32_row, run_case
+from pipeline.studies.stability import cases, float32_row, run_case
 
 CASES = {c.name: c for c in cases()}
 

@@ -214,7 +214,7 @@ def run(out_dir: str | None, small: bool = False) -> int:
     """Run every case, print the table, write `stability.csv` (and a figure) to `out_dir`."""
     import pandas as pd
 
-    from .io import atomic_write
+    from pipeline.io import atomic_write
 
     rows = []
     for case in cases():

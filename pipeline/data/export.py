@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import UserError, atomic_write
+from pipeline.io import UserError, atomic_write
 
 FORMATS = {"json": "json", "csv": "csv", "hdf5": "h5", "netcdf": "nc"}
 LAYOUT = "gsh-posterior-1"

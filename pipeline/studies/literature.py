@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .kfs import E_MAX, E_MIN, RHO_S
+from pipeline.data.kfs import E_MAX, E_MIN, RHO_S
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 KFS_DIR = ROOT / "data" / "literature" / "kfs"
 JOBS_DIR = ROOT / "data" / "jobs"
 
@@ -64,7 +64,7 @@ def job_toml(name: str) -> str:
     set_name, model = JOBS[name]
     desc, fit, held = SETS[set_name]
     table = pd.read_csv(KFS_DIR / "tests.csv").set_index("test")
-    lines = ["# written by pipeline.literature.write_jobs; regenerate, do not edit",
+    lines = ["# written by pipeline.studies.literature.write_jobs; regenerate, do not edit",
              "[job]", f'name = "{name}"', f'model = "{model}"', f'output = "runs/{name}"',
              f"points = {POINTS}", f'description = "{desc}; model {model}"', ""]
     for t in (*fit, *held):
@@ -112,8 +112,7 @@ def predictive(job, run_dir: Path, tests, draws: int = 200, seed: int = 0) -> li
 
     from models.likelihood import CHANNELS, OBSERVED
     from models.status import Status
-
-    from .infer import build_problem, scene_of_test, simulate_draws
+    from pipeline.calibration.infer import build_problem, scene_of_test, simulate_draws
 
     prob = build_problem(job)
     post = az.from_netcdf(str(run_dir / "posterior.nc")).posterior
@@ -172,7 +171,7 @@ LABELS = {"q": ("q [kPa]", 1.0), "eps_v": ("eps_v [%] (contraction +)", 100.0),
 def _band_figure(preds: list[dict], fitted: set[str], which: int, title: str, path: Path):
     """One panel per test with a channel number `which` (0: q or sigma_a; 1: eps_v or p):
     data, posterior-median curve and 94 % predictive band against eps_a."""
-    from .plots import _pyplot, _save
+    from pipeline.plots import _pyplot, _save
 
     preds = [p for p in preds if len(p["channels"]) > which]
     if not preds:
@@ -209,8 +208,8 @@ def _band_figure(preds: list[dict], fitted: set[str], which: int, title: str, pa
 def _pair_figure(run_dir: Path, names: list[str], path: Path) -> None:
     import arviz as az
 
-    from .plots import _pyplot, _save
-    from .report import pair_figure
+    from pipeline.calibration.report import pair_figure
+    from pipeline.plots import _pyplot, _save
 
     _pyplot()
     _save(pair_figure(az.from_netcdf(str(run_dir / "posterior.nc")), names), path)
@@ -222,8 +221,8 @@ def report_job(name: str, run_dir: Path, dest: Path, redraw: bool = True) -> dic
     newer than the run (the predictive pass is the expensive part)."""
     import shutil
 
-    from .io import atomic_write
-    from .job import load_job
+    from pipeline.calibration.job import load_job
+    from pipeline.io import atomic_write
 
     job = load_job(JOBS_DIR / name / "job.toml", output=run_dir)
     dest.mkdir(parents=True, exist_ok=True)
@@ -282,8 +281,8 @@ def _job_row(name: str, job, run_dir: Path, metrics: pd.DataFrame) -> dict:
 def failed_job(name: str, job, reason: str, dest: Path) -> dict:
     """The row of a job that has no finite posterior, with the evidence: for each fitted
     test, how often and how its solve fails over prior draws (`prior_failures.csv`)."""
-    from .infer import build_problem, failure_table, latent_keys, prior_draws
-    from .io import atomic_write
+    from pipeline.calibration.infer import build_problem, failure_table, latent_keys, prior_draws
+    from pipeline.io import atomic_write
 
     prob = build_problem(job)
     tab = failure_table(prob, prior_draws(prob, latent_keys(prob), 256, job.seed))
@@ -346,9 +345,9 @@ def index_html(rows: pd.DataFrame, cmp: pd.DataFrame) -> str:
 def run(out: str | Path | None = None, only: list[str] | None = None, reuse: bool = False,
         quick: bool = False) -> int:
     """Run the bundled KFS jobs (or reuse complete runs) and write `reports/kfs/`."""
-    from .infer import run_job
-    from .io import UserError, atomic_write
-    from .job import load_job
+    from pipeline.calibration.infer import run_job
+    from pipeline.calibration.job import load_job
+    from pipeline.io import UserError, atomic_write
 
     dest = Path(out) if out else ROOT / "reports" / "kfs"
     names = only or list(JOBS)

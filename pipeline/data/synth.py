@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import UserError, atomic_write, load_params, load_scene, result_frame, write_csv
+from pipeline.io import UserError, atomic_write, load_params, load_scene, result_frame, write_csv
 
 
 def make_synthetic(params_path, scene_paths, out_dir, noise_q_kpa=3.0, noise_v=5e-4, seed=0,

@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .data import engineering_to_natural, validate_curve, validate_oedometer
-from .io import UserError
+from pipeline.data.curves import engineering_to_natural, validate_curve, validate_oedometer
+from pipeline.io import UserError
 
 SOURCE_FOLDERS = {  # folder -> (kind, columns of the .dat file)
     "TMD-all": ("drained_triaxial", ("eps1", "epsv", "eps3", "epsq", "e", "q", "p", "eta")),

@@ -8,7 +8,6 @@ chunk of draws).
 from __future__ import annotations
 
 import hashlib
-import json
 import pickle
 import shutil
 import time
@@ -17,12 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .data import load_curve, resample, strain_path
-from .io import UserError, atomic_write
-from .job import Job
+from pipeline.calibration.job import Job
+from pipeline.data.curves import load_curve, resample, strain_path
+from pipeline.io import UserError
 
-RHAT_MAX = 1.01
-ESS_MIN = 400
 CHECKPOINT_VERSION = 2  # a checkpoint of another layout is not resumed
 
 
@@ -440,7 +437,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
     samples = to_latent(np.concatenate(ckpt["samples"], axis=1), np)
     extra = {k: np.concatenate([s[k] for s in ckpt["extra"]], axis=1)
              for k in ckpt["extra"][0]}
-    from .report import write_outputs
+    from pipeline.calibration.report import write_outputs
 
     write_outputs(prob, samples, extra, partial, sampling_s, k_pp)
     ckpt_path.unlink()
@@ -448,22 +445,3 @@ def run_job(job: Job, progress: bool = True) -> Path:
         shutil.rmtree(out)
     partial.rename(out)
     return out
-
-
-def verdict(rhat_max: float, ess_bulk_min: float, divergences: int, n_failed: int) -> dict:
-    """Pass when max r-hat <= 1.01, min bulk ESS >= 400 and no divergences."""
-    failed = []
-    if not rhat_max <= RHAT_MAX:
-        failed.append(f"max r_hat {rhat_max:.3f} > {RHAT_MAX}")
-    if not ess_bulk_min >= ESS_MIN:
-        failed.append(f"min ess_bulk {ess_bulk_min:.0f} < {ESS_MIN}")
-    if divergences > 0:
-        failed.append(f"{divergences} divergent transitions")
-    return {"verdict": "pass" if not failed else "fail", "failed": failed,
-            "rhat_max": rhat_max, "ess_bulk_min": ess_bulk_min, "divergences": divergences,
-            "failed_solves_in_draws": n_failed,
-            "thresholds": {"rhat_max": RHAT_MAX, "ess_bulk_min": ESS_MIN, "divergences": 0}}
-
-
-def write_json(path: Path, obj) -> None:
-    atomic_write(path, lambda tmp: tmp.write_text(json.dumps(obj, indent=2, default=float)))

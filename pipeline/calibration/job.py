@@ -15,8 +15,9 @@ from models.integrate import SOLVERS
 from models.params import REGISTRY
 from models.scenes import KINDS
 from models.variants import VARIANTS
+from pipeline.io import UserError, read_text
 
-from .io import UserError, read_text
+DEFAULT_JOB = Path(__file__).resolve().parents[2] / "data/jobs/synthetic-drained/job.toml"
 
 JOB_KEYS = {"name", "model", "output", "points", "noise", "description"}
 TEST_KEYS = {"file", "group", "kind", "p0_kpa", "e0", "rho_s", "axial_rate", "strain", "direction",

@@ -157,7 +157,7 @@ def plot_ranks(rank_arrays: dict, L: int, path: Path) -> None:
     """Rank histograms with the 99 % band of a uniform histogram (binomial)."""
     from scipy.stats import binom
 
-    from .plots import _pyplot, _save
+    from pipeline.plots import _pyplot, _save
 
     plt = _pyplot()
     n = len(rank_arrays)
@@ -177,7 +177,7 @@ def plot_ranks(rank_arrays: dict, L: int, path: Path) -> None:
 def run(args) -> int:
     import pandas as pd
 
-    from .io import atomic_write
+    from pipeline.io import atomic_write
 
     quick = args.quick
     reps = args.reps or (6 if quick else 50)

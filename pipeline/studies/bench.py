@@ -67,21 +67,21 @@ def run(args) -> int:
     if args.which == "infer":
         return run_infer(args)
     if args.which == "stability":
-        from . import stability
+        from pipeline.studies import stability
 
         print("gsh bench stability" + (" (small cases)" if args.quick else ""))
         return stability.run(args.out, small=args.quick)
     if args.which == "accuracy":
-        from . import accuracy
+        from pipeline.studies import accuracy
 
         print("gsh bench accuracy" + (" (quick: two scenes, few settings)" if args.quick else ""))
         return accuracy.run(args.out, quick=args.quick)
     if args.which == "sbc":
-        from . import sbc
+        from pipeline.studies import sbc
 
         return sbc.run(args)
     if args.which == "peers":
-        from . import peers
+        from pipeline.studies import peers
 
         print("gsh bench peers: this tool (NUTS) and GrainLearning on one synthetic problem"
               + (" (quick: one noise level)" if args.quick else ""))
@@ -183,11 +183,10 @@ def infer_sweep(args) -> int:
     import arviz as az
     import pandas as pd
 
-    from .cli import DEFAULT_JOB
-    from .infer import run_job
-    from .io import atomic_write
-    from .job import load_job
-    from .plots import plot_inference_cost
+    from pipeline.calibration.infer import run_job
+    from pipeline.calibration.job import DEFAULT_JOB, load_job
+    from pipeline.io import atomic_write
+    from pipeline.plots import plot_inference_cost
 
     path = Path(args.job or DEFAULT_JOB)
     truth = json.loads((path.parent / "truth.json").read_text())["parameters"]
@@ -237,9 +236,8 @@ def run_infer(args) -> int:
 
     import arviz as az
 
-    from .cli import DEFAULT_JOB
-    from .infer import run_job
-    from .job import load_job
+    from pipeline.calibration.infer import run_job
+    from pipeline.calibration.job import DEFAULT_JOB, load_job
 
     if args.sweep:
         print("gsh bench infer --sweep: posterior error and width against wall time")

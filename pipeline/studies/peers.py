@@ -5,7 +5,7 @@ Carlo over a Halton / Gaussian-mixture ensemble) pins `numpy < 2` while JAX need
 `numpy >= 2`, so it runs in its own virtual environment (`.peers-venv`, created here on
 first use) and drives `scripts/peers_grainlearning.py`. Its callback calls this project's
 integrator in a separate process, one batched (`vmap`-ped) call per iteration over all
-the iteration's samples (`python -m pipeline.peers evaluate`); that process's start,
+the iteration's samples (`python -m pipeline.studies.peers evaluate`); that process's start,
 imports and compilation are measured and reported apart from the model evaluation, so the
 comparison is of the inference methods.
 
@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 JOB_DIR = ROOT / "data" / "jobs" / "synthetic-drained"
 GL_SCRIPT = ROOT / "scripts" / "peers_grainlearning.py"
 GL_VENV = ROOT / ".peers-venv"
@@ -82,7 +82,7 @@ def prior_table(names=FREE) -> dict[str, dict[str, float]]:
 def make_data(folder: Path, noise_q: float, noise_v: float, seed: int) -> Path:
     """Synthetic curves of the bundled job's truth and scenes at one noise level; returns
     the job file, with this benchmark's free parameters and priors."""
-    from .synth import make_synthetic
+    from pipeline.data.synth import make_synthetic
 
     truth = json.loads((JOB_DIR / "truth.json").read_text())["parameters"]
     params = folder / "truth_params.json"
@@ -113,9 +113,8 @@ def evaluate(job_path: Path, x: np.ndarray) -> tuple[np.ndarray, dict]:
     from models.integrate import simulate
     from models.likelihood import solver_for, with_values
     from models.status import Status
-
-    from .infer import build_problem
-    from .job import load_job
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.job import load_job
 
     t_import = time.perf_counter() - t0
     # an iteration's process compiles the same program as the last one: reuse it from disk
@@ -151,8 +150,8 @@ def evaluate(job_path: Path, x: np.ndarray) -> tuple[np.ndarray, dict]:
 
 def observations(job_path: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """The job's data on the evaluation grid: (2 * tests, points - 1), `eps_a`, names."""
-    from .infer import build_problem
-    from .job import load_job
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.job import load_job
 
     prob = build_problem(load_job(job_path))
     obs, names = [], []
@@ -177,8 +176,8 @@ def summarize_draws(x: np.ndarray, truth: float, weights: np.ndarray | None = No
 def run_nuts(job_path: Path, out: Path, truth: dict) -> list[dict]:
     import arviz as az
 
-    from .infer import run_job
-    from .job import load_job
+    from pipeline.calibration.infer import run_job
+    from pipeline.calibration.job import load_job
 
     job = load_job(job_path, output=out)
     t0 = time.perf_counter()
@@ -236,8 +235,8 @@ def run_grainlearning(job_path: Path, work: Path, truth: dict, seed: int) -> lis
 def run(out: str | Path | None, quick: bool = False) -> int:
     import pandas as pd
 
-    from .io import atomic_write
-    from .plots import plot_peers
+    from pipeline.io import atomic_write
+    from pipeline.plots import plot_peers
 
     dest = Path(out) if out else ROOT / "reports" / "peers"
     truth = json.loads((JOB_DIR / "truth.json").read_text())["parameters"]
@@ -265,9 +264,10 @@ def run(out: str | Path | None, quick: bool = False) -> int:
 
 
 def _main(argv: list[str]) -> int:
-    """`python -m pipeline.peers evaluate JOB IN.npy OUT.npy`: the evaluator process."""
+    """`python -m pipeline.studies.peers evaluate JOB IN.npy OUT.npy`: the evaluator process."""
     if len(argv) != 4 or argv[0] != "evaluate":
-        print("usage: python -m pipeline.peers evaluate JOB IN.npy OUT.npy", file=sys.stderr)
+        print("usage: python -m pipeline.studies.peers evaluate JOB IN.npy OUT.npy",
+              file=sys.stderr)
         return 2
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     job, src, dst = Path(argv[1]), Path(argv[2]), Path(argv[3])

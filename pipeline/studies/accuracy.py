@@ -490,9 +490,8 @@ def run(out_dir: str | None, quick: bool = False, log=print) -> int:
     import pandas as pd
 
     import models
-
-    from . import plots
-    from .io import atomic_write
+    from pipeline import plots
+    from pipeline.io import atomic_write
 
     out = Path(out_dir) if out_dir else None
     if out:

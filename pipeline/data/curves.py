@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .io import UserError
+from pipeline.io import UserError
 
 REQUIRED = ("eps_a", "eps_v", "q_kpa")
 OPTIONAL = ("p_kpa", "e")
@@ -88,7 +88,7 @@ def write_curves_hdf5(path: str | Path, curves: dict[str, tuple[pd.DataFrame, di
     """
     import h5py
 
-    from .io import atomic_write
+    from pipeline.io import atomic_write
 
     def write(tmp: Path) -> None:
         with h5py.File(tmp, "w") as f:

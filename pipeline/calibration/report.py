@@ -12,8 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .io import atomic_write
+from pipeline import __version__
+from pipeline.calibration.diagnostics import verdict, write_json
+from pipeline.io import atomic_write
 
 
 def _flat(x: np.ndarray) -> np.ndarray:
@@ -93,7 +94,6 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
     from models.likelihood import CHANNELS, noise_names
     from models.params import REGISTRY
 
-    from .infer import verdict
 
     names = list(prob.spec.free)
     noise = list(noise_names(prob.groups))
@@ -245,7 +245,6 @@ def figures(prob, dt) -> dict[str, str]:
 
 
 def write_outputs(prob, samples, extra, folder: Path, sampling_s: float, key) -> None:
-    from .infer import write_json
 
     dt = build_datatree(prob, samples, extra, key)
     summ, diag, fitted = summarize(prob, dt, sampling_s)

@@ -30,9 +30,9 @@ import time
 import tomllib
 from pathlib import Path
 
-from . import cpu_cores
-from .io import UserError, atomic_write, read_text
-from .job import Job, load_job, parse_job
+from pipeline import cpu_cores
+from pipeline.calibration.job import Job, load_job, parse_job
+from pipeline.io import UserError, atomic_write, read_text
 
 BATCH_KEYS = {"name", "output", "workers", "description"}
 ENTRY_KEYS = {"file", "name", "job", "tests", "params", "sampler", "solver"}
@@ -99,7 +99,7 @@ def run_one(job: Job) -> dict:
         row["state"] = "skipped (complete)"
     else:
         try:
-            from .infer import run_job
+            from pipeline.calibration.infer import run_job
 
             run_job(job, progress=False)
             row["state"] = "done"

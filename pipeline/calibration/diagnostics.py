@@ -1,0 +1,33 @@
+"""The verdict of a calibration run: the thresholds its diagnostics must meet.
+
+One place for them, read by the sampler's outputs (`report`), the CLI, batches and studies.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from pipeline.io import atomic_write
+
+RHAT_MAX = 1.01
+ESS_MIN = 400
+
+
+def verdict(rhat_max: float, ess_bulk_min: float, divergences: int, n_failed: int) -> dict:
+    """Pass when max r-hat <= 1.01, min bulk ESS >= 400 and no divergences."""
+    failed = []
+    if not rhat_max <= RHAT_MAX:
+        failed.append(f"max r_hat {rhat_max:.3f} > {RHAT_MAX}")
+    if not ess_bulk_min >= ESS_MIN:
+        failed.append(f"min ess_bulk {ess_bulk_min:.0f} < {ESS_MIN}")
+    if divergences > 0:
+        failed.append(f"{divergences} divergent transitions")
+    return {"verdict": "pass" if not failed else "fail", "failed": failed,
+            "rhat_max": rhat_max, "ess_bulk_min": ess_bulk_min, "divergences": divergences,
+            "failed_solves_in_draws": n_failed,
+            "thresholds": {"rhat_max": RHAT_MAX, "ess_bulk_min": ESS_MIN, "divergences": 0}}
+
+
+def write_json(path: Path, obj) -> None:
+    atomic_write(path, lambda tmp: tmp.write_text(json.dumps(obj, indent=2, default=float)))
