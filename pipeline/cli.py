@@ -1,4 +1,4 @@
-"""The `gsh` command line: `gsh simulate`, `gsh bench forward`.
+"""The `gsh` command line: simulate, infer, job init, synth, batch, export, literature, bench.
 
 User errors (bad file, unknown key, unphysical value, solver failure) print one line,
 `gsh: error: ...`, and exit with status 2, writing nothing.
@@ -132,6 +132,15 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_job_init(args) -> int:
+    from pipeline.calibration.jobinit import init_job
+
+    out = init_job(args.tests, args.model, args.out, name=args.name, e_min=args.e_min,
+                   e_max=args.e_max, force=args.force)
+    print(f"wrote {out}; check its priors and fixed values, then run: gsh infer {out}")
+    return 0
+
+
 def cmd_literature(args) -> int:
     from pipeline.studies import literature
 
@@ -145,6 +154,8 @@ def cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from models.variants import VARIANTS
+
     ap = argparse.ArgumentParser(prog="gsh", description=(
         "Granular Solid Hydrodynamics element tests and their calibration."))
     sub = ap.add_subparsers(dest="command", required=True)
@@ -153,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--scene", required=True, help="scene JSON (DESIGN.md section 7)")
     sp.add_argument("--params", required=True, help="parameter JSON, canonical names, SI")
     sp.add_argument("--out", required=True, help="output CSV")
-    sp.add_argument("--model", default="seed", choices=["seed", "alpha1"])
+    sp.add_argument("--model", default="seed", choices=list(VARIANTS))
     sp.add_argument("--full", action="store_true",
                     help="keep every term (dynamic T_g, P_T, viscous stress)")
     sp.add_argument("--plot", default=None, help="also write a PNG of the curves")
@@ -179,8 +190,24 @@ def build_parser() -> argparse.ArgumentParser:
     yp.add_argument("--seed", type=int, default=0)
     yp.add_argument("--free", default="B0,alpha,lambda,lambda1",
                     help="comma-separated free parameters of the written job")
-    yp.add_argument("--model", default="seed", choices=["seed", "alpha1"])
+    yp.add_argument("--model", default="seed", choices=list(VARIANTS))
     yp.set_defaults(func=cmd_synth)
+
+    jp = sub.add_parser("job", help="write job files").add_subparsers(dest="job_command",
+                                                                     required=True)
+    jip = jp.add_parser("init", help="a complete, commented job from a table of tests "
+                        "(columns: docs/inputs.md)")
+    jip.add_argument("tests", help="CSV table, one row per test: name, file, kind, p0_kpa, e0 "
+                     "[, rho_s, axial_rate, strain, direction, holdout]; files relative to it")
+    jip.add_argument("--model", required=True, choices=list(VARIANTS))
+    jip.add_argument("--out", required=True, help="the job file to write")
+    jip.add_argument("--name", default=None, help="job name (default: from --out)")
+    jip.add_argument("--e-min", type=float, default=None,
+                     help="the sand's minimum void ratio (sets rho_cp = rho_s/(1+e_min))")
+    jip.add_argument("--e-max", type=float, default=None,
+                     help="the sand's maximum void ratio (sets rho_lp = rho_s/(1+e_max))")
+    jip.add_argument("--force", action="store_true", help="overwrite an existing job file")
+    jip.set_defaults(func=cmd_job_init)
 
     tp = sub.add_parser("batch", help="run many calibration jobs on Dask (local or cluster)")
     tp.add_argument("batch", help="batch TOML listing job files or inline jobs")

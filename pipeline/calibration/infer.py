@@ -19,6 +19,7 @@ import numpy as np
 from pipeline.calibration.job import Job
 from pipeline.data.curves import load_curve, resample, strain_path
 from pipeline.io import UserError
+from pipeline.schema import required_columns
 
 CHECKPOINT_VERSION = 2  # a checkpoint of another layout is not resumed
 
@@ -80,9 +81,10 @@ def build_problem(job: Job) -> Problem:
         curves.append(df)
         scenes.append(scene)
         cols = [CHANNELS[c].column for c in OBSERVED[t.kind]]
-        missing = [c for c in cols if c not in r]
+        missing = [c for c in required_columns(t.kind) if c not in r]
         if missing:
-            raise UserError(f"{t.file}: a {t.kind} test needs column '{missing[0]}'")
+            raise UserError(f"{t.file}: a {t.kind} test needs column '{missing[0]}' "
+                            "(docs/inputs.md)")
         data.append({"eps_a": r.eps_a.to_numpy(), **{c: r[c].to_numpy() for c in cols}})
     groups = stack_scenes(scenes)
     obs = [{CHANNELS[c].column: np.stack([data[i][CHANNELS[c].column] for i in idx])
@@ -371,13 +373,13 @@ def run_job(job: Job, progress: bool = True) -> Path:
     key = jax.random.PRNGKey(job.seed)
     k_map, k_mcmc, k_pp = jax.random.split(key, 3)
     potential = make_potential(prob.spec, prob.base, prob.groups, prob.obs)
-    map_steps = int(job.sampler.get("map_steps", 100))
+    map_steps = int(job.setting("map_steps"))
     if ckpt is None:
         if progress:
             print(f"[{job.name}] MAP: prior screening, {map_steps} Adam steps and Newton from "
                   "the best starts", flush=True)
         obj = Objective(potential, latent_keys(prob))
-        starts = prior_draws(prob, obj.keys, int(job.sampler.get("map_starts", 64)), job.seed)
+        starts = prior_draws(prob, obj.keys, int(job.setting("map_starts")), job.seed)
         x_map, map_pot, H = find_map(obj, starts, map_steps)
         if not np.isfinite(map_pot):
             raise UserError(f"{job.path}: no finite posterior at any of {len(starts)} starting "
@@ -397,12 +399,12 @@ def run_job(job: Job, progress: bool = True) -> Path:
     # which otherwise forced small steps and trees of depth 8 in the early warmup
     to_latent = _whitening(*_laplace(ckpt))
     kernel = NUTS(potential_fn=lambda w: potential(to_latent(w)), dense_mass=True,
-                  target_accept_prob=float(job.sampler.get("target_accept", 0.8)),
-                  max_tree_depth=int(job.sampler.get("max_tree_depth", 8)))
+                  target_accept_prob=float(job.setting("target_accept")),
+                  max_tree_depth=int(job.setting("max_tree_depth")))
     init = jnp.asarray(ckpt["init_w"])
     if job.chains == 1:  # NumPyro takes one chain's initial point without the chain axis
         init = init[0]
-    chunk = int(job.sampler.get("chunk", max(50, job.samples // 4)))
+    chunk = int(job.setting("chunk") or max(50, job.samples // 4))
     fields = ("diverging", "energy", "num_steps")
     # one MCMC object: its compiled sampler is reused for every chunk
     # one chain per core where XLA sees several (the CLI arranges it), else vectorised

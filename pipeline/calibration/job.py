@@ -1,6 +1,7 @@
 """Calibration job files (`gsh infer JOB.toml`): parsing and validation.
 
-Every problem raises `UserError` naming the job file and the key.
+The keys, their defaults and meanings are those of `pipeline.schema.JOB` (rendered into
+`docs/inputs.md`). Every problem raises `UserError` naming the job file and the key.
 """
 
 from __future__ import annotations
@@ -13,19 +14,14 @@ from typing import Any
 
 from models.integrate import SOLVERS
 from models.params import REGISTRY
-from models.scenes import KINDS
 from models.variants import VARIANTS
 from pipeline.io import UserError, read_text
+from pipeline.schema import JOB, SCENE_KINDS, default, keys
 
 DEFAULT_JOB = Path(__file__).resolve().parents[2] / "data/jobs/synthetic-drained/job.toml"
 
-JOB_KEYS = {"name", "model", "output", "points", "noise", "description"}
-TEST_KEYS = {"file", "group", "kind", "p0_kpa", "e0", "rho_s", "axial_rate", "strain", "direction",
-             "name", "holdout"}
-PARAM_KEYS = {"free", "fixed", "priors"}
-SAMPLER_KEYS = {"chains", "warmup", "samples", "seed", "map_steps", "target_accept",
-                "max_tree_depth", "chunk", "map_starts"}
-SOLVER_KEYS = {"name", "rtol", "substeps"}
+JOB_KEYS, TEST_KEYS, PARAM_KEYS = keys("job"), keys("tests"), keys("params")
+SAMPLER_KEYS, SOLVER_KEYS, PRIOR_KEYS = keys("sampler"), keys("solver"), keys("priors")
 
 
 @dataclass
@@ -36,10 +32,10 @@ class TestSpec:
     kind: str
     p0_kpa: float
     e0: float
-    rho_s: float = 2650.0
-    axial_rate: float = 1e-5
-    strain: str = "natural"
-    direction: str = "compression"
+    rho_s: float = default("tests", "rho_s")
+    axial_rate: float = default("tests", "axial_rate")
+    strain: str = default("tests", "strain")
+    direction: str = default("tests", "direction")
     name: str = ""
     group: str | None = None  # the test's group in an HDF5 store (file *.h5, *.hdf5)
 
@@ -54,28 +50,32 @@ class Job:
     free: list[str]
     fixed: dict[str, float]
     priors: dict[str, dict[str, float]]
-    points: int = 41
-    noise: str = "gaussian"
+    points: int = default("job", "points")
+    noise: str = default("job", "noise")
     sampler: dict[str, Any] = field(default_factory=dict)
     solver: dict[str, Any] = field(default_factory=dict)  # overrides of the scene defaults
     source: str = ""  # the parsed document, canonical: what a checkpoint must match
     holdout: list[TestSpec] = field(default_factory=list)  # predicted and scored, not fitted
 
+    def setting(self, name: str):
+        """A `[sampler]` value, or its default in `pipeline.schema` (None: computed)."""
+        return self.sampler.get(name, default("sampler", name))
+
     @property
     def chains(self) -> int:
-        return int(self.sampler.get("chains", 2))
+        return int(self.setting("chains"))
 
     @property
     def warmup(self) -> int:
-        return int(self.sampler.get("warmup", 500))
+        return int(self.setting("warmup"))
 
     @property
     def samples(self) -> int:
-        return int(self.sampler.get("samples", 500))
+        return int(self.setting("samples"))
 
     @property
     def seed(self) -> int:
-        return int(self.sampler.get("seed", 0))
+        return int(self.setting("seed"))
 
 
 def _check_keys(where: str, table: dict, allowed: set[str], path: Path) -> None:
@@ -110,21 +110,21 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
               base: Path | None = None) -> Job:
     """Check a parsed job document; `path` names it in errors (a job file, or the batch
     file holding it inline), `base` resolves relative data paths (default: its folder)."""
-    _check_keys("top level", doc, {"job", "tests", "params", "sampler", "solver"}, path)
+    _check_keys("top level", doc, set(JOB) - {"priors"}, path)
     for key in ("job", "tests", "params"):
         if key not in doc:
             raise UserError(f"{path}: missing [{key}]" if key != "tests"
                             else f"{path}: missing [[tests]]")
     j = doc["job"]
     _check_keys("job", j, JOB_KEYS, path)
-    model = j.get("model", "seed")
+    model = j.get("model", default("job", "model"))
     if model not in VARIANTS:
         raise UserError(f"{path}: key 'job.model' = {model!r} is not one of "
                         f"{', '.join(VARIANTS)}")
-    noise = j.get("noise", "gaussian")
+    noise = j.get("noise", default("job", "noise"))
     if noise not in ("gaussian", "student"):
         raise UserError(f"{path}: key 'job.noise' must be 'gaussian' or 'student'")
-    points = j.get("points", 41)
+    points = j.get("points", default("job", "points"))
     if not isinstance(points, int) or points < 5:
         raise UserError(f"{path}: key 'job.points' must be an integer >= 5")
     base = path.parent if base is None else base
@@ -135,24 +135,25 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
     for i, t in enumerate(doc["tests"]):
         where = f"tests[{i}]"
         _check_keys(where, t, TEST_KEYS, path)
-        for key in ("file", "kind", "p0_kpa", "e0"):
+        for key in (k.name for k in JOB["tests"] if k.required):
             if key not in t:
                 raise UserError(f"{path}: missing key '{where}.{key}'")
-        if t["kind"] not in KINDS or t["kind"] == "cyclic_triaxial":
+        if t["kind"] not in SCENE_KINDS:
             raise UserError(f"{path}: key '{where}.kind' = {t['kind']!r} is not a monotonic "
-                            f"scene ({', '.join(k for k in KINDS if k != 'cyclic_triaxial')})")
+                            f"scene ({', '.join(SCENE_KINDS)})")
         if not isinstance(t.get("holdout", False), bool):
             raise UserError(f"{path}: key '{where}.holdout' must be true or false")
-        if t.get("strain", "natural") not in ("natural", "engineering"):
+        if t.get("strain", default("tests", "strain")) not in ("natural", "engineering"):
             raise UserError(f"{path}: key '{where}.strain' must be 'natural' or 'engineering'")
         f = Path(t["file"])
         (holdout if t.get("holdout", False) else tests).append(TestSpec(
             file=f if f.is_absolute() else base / f, kind=t["kind"],
             p0_kpa=_num(path, f"{where}.p0_kpa", t["p0_kpa"]),
             e0=_num(path, f"{where}.e0", t["e0"]),
-            rho_s=_num(path, f"{where}.rho_s", t.get("rho_s", 2650.0)),
-            axial_rate=_num(path, f"{where}.axial_rate", t.get("axial_rate", 1e-5)),
-            strain=t.get("strain", "natural"), direction=t.get("direction", "compression"),
+            rho_s=_num(path, f"{where}.rho_s", t.get("rho_s", TestSpec.rho_s)),
+            axial_rate=_num(path, f"{where}.axial_rate", t.get("axial_rate", TestSpec.axial_rate)),
+            strain=t.get("strain", TestSpec.strain),
+            direction=t.get("direction", TestSpec.direction),
             name=t.get("name", t.get("group", f.stem)), group=t.get("group")))
     if not tests:
         raise UserError(f"{path}: every test is 'holdout'; at least one must be fitted")
@@ -172,7 +173,7 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
     priors = prm.get("priors", {})
     _check_keys("params.priors", priors, set(free), path)
     for name, pr in priors.items():
-        _check_keys(f"params.priors.{name}", pr, {"loc", "scale"}, path)
+        _check_keys(f"params.priors.{name}", pr, PRIOR_KEYS, path)
         if "scale" in pr:
             _num(path, f"params.priors.{name}.scale", pr["scale"])
     sampler = doc.get("sampler", {})

@@ -1,7 +1,8 @@
 """Measured or synthetic curves: the schema, loaders, validation, strain conversion.
 
 A curve is a pandas DataFrame with columns `eps_a`, `eps_v`, `q_kpa` and optionally
-`p_kpa`, `e`: natural strains, compression positive (DESIGN.md section 4), stresses in kPa.
+`p_kpa`, `e`: natural strains, compression positive, stresses in kPa (the columns of each
+test kind: `pipeline.schema.CURVE_COLUMNS`, rendered into `docs/inputs.md`).
 An oedometer record has `eps_a`, `eps_v` (= `eps_a`), `sigma_a_kpa` (axial effective
 stress) and `e` instead, and its strain may reverse (unload-reload).
 A source that gives engineering strains (`dH/H0`, `dV/V0`) is converted on load:
@@ -16,9 +17,12 @@ import numpy as np
 import pandas as pd
 
 from pipeline.io import UserError
+from pipeline.schema import CURVE_COLUMNS, required_columns
 
-REQUIRED = ("eps_a", "eps_v", "q_kpa")
-OPTIONAL = ("p_kpa", "e")
+# a triaxial record: what every triaxial kind needs, and the columns it may add
+REQUIRED = required_columns("drained_triaxial")
+OPTIONAL = tuple(k.name for k in CURVE_COLUMNS["drained_triaxial"] if not k.required)
+OEDOMETER = required_columns("oedometric")
 
 
 def engineering_to_natural(eps_eng: np.ndarray) -> np.ndarray:
@@ -60,7 +64,7 @@ def validate_curve(df: pd.DataFrame, source: str, first_row: int = 2) -> pd.Data
 def validate_oedometer(df: pd.DataFrame, source: str) -> pd.DataFrame:
     """Oedometer schema: finite `eps_a`, `eps_v`, `sigma_a_kpa`, `e`; `eps_v = eps_a`;
     stresses >= 0; strains are fractions. The strain path may reverse (unloading)."""
-    for col in ("eps_a", "eps_v", "sigma_a_kpa", "e"):
+    for col in OEDOMETER:
         if col not in df:
             raise UserError(f"{source}: missing column '{col}'")
         bad = np.flatnonzero(~np.isfinite(df[col].to_numpy(float)))

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from pipeline.calibration.jobinit import FREE, JobTemplate, job_text
 from pipeline.data.kfs import E_MAX, E_MIN, RHO_S
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -31,12 +32,8 @@ JOBS_DIR = ROOT / "data" / "jobs"
 DRAINED_FIT = ("TMD2", "TMD4", "TMD7", "TMD9", "TMD12", "TMD14", "TMD17", "TMD19", "TMD22",
                "TMD24")
 DRAINED_ALL = tuple(f"TMD{i}" for i in range(1, 26))
-FREE = {"seed": ["B0", "xi", "lambda", "lambda1"],
-        "alpha1": ["B0", "xi", "lambda", "lambda1", "alpha1"]}
 FIXED = {"rho_cp": round(RHO_S / (1 + E_MIN), 1), "rho_lp": round(RHO_S / (1 + E_MAX), 1),
          "alpha": 0.78}
-# alpha1 enters as alpha1 u*:v* with u* ~ 1e-3: O(10-100) is needed to matter
-PRIORS = {"alpha1": {"loc": 0.0, "scale": 30.0}}
 SAMPLER = {"chains": 2, "warmup": 300, "samples": 300, "seed": 0}
 POINTS = 31
 
@@ -60,32 +57,21 @@ JOBS = {f"kfs-{s}-{m}": (s, m) for s in SETS for m in FREE}
 
 
 def job_toml(name: str) -> str:
-    """The job file of a bundled KFS job (paths relative to its folder)."""
+    """The job file of a bundled KFS job (paths relative to its folder), written by the
+    same writer as `gsh job init`."""
     set_name, model = JOBS[name]
     desc, fit, held = SETS[set_name]
     table = pd.read_csv(KFS_DIR / "tests.csv").set_index("test")
-    lines = ["# written by pipeline.studies.literature.write_jobs; regenerate, do not edit",
-             "[job]", f'name = "{name}"', f'model = "{model}"', f'output = "runs/{name}"',
-             f"points = {POINTS}", f'description = "{desc}; model {model}"', ""]
-    for t in (*fit, *held):
-        r = table.loc[t]
-        lines += ["[[tests]]", f'name = "{t}"', f'file = "../../literature/kfs/{r.file}"',
-                  f'kind = "{r.kind}"', f"p0_kpa = {float(r.p0_kpa)!r}",
-                  f"e0 = {float(r.e0)!r}", f"rho_s = {RHO_S!r}", 'strain = "natural"',
-                  f'direction = "{r.direction}"']
-        if t in held:
-            lines.append("holdout = true")
-        lines.append("")
-    lines += ["[params]", f"free = {json.dumps(FREE[model])}", "", "[params.fixed]"]
-    fixed = dict(FIXED)
-    if model == "seed":
-        fixed["alpha1"] = 0.0
-    lines += [f"{k} = {v!r}" for k, v in fixed.items()]
-    for n, pr in PRIORS.items():
-        if n in FREE[model]:
-            lines += ["", f"[params.priors.{n}]"] + [f"{k} = {v!r}" for k, v in pr.items()]
-    lines += ["", "[sampler]"] + [f"{k} = {v!r}" for k, v in SAMPLER.items()]
-    return "\n".join(lines) + "\n"
+    tests = [{"name": t, "file": f"../../literature/kfs/{table.loc[t].file}",
+              "kind": table.loc[t].kind, "p0_kpa": float(table.loc[t].p0_kpa),
+              "e0": float(table.loc[t].e0), "rho_s": RHO_S, "strain": "natural",
+              "direction": table.loc[t].direction, "holdout": t in held}
+             for t in (*fit, *held)]
+    tpl = JobTemplate(name=name, model=model, output=f"runs/{name}", points=POINTS,
+                      description=f"{desc}; model {model}", fixed=FIXED, sampler=SAMPLER,
+                      header="written by pipeline.studies.literature.write_jobs; regenerate, "
+                      "do not edit")
+    return job_text(tpl, tests)
 
 
 def write_jobs() -> list[Path]:

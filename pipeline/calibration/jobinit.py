@@ -1,0 +1,229 @@
+"""`gsh job init TESTS.csv --model NAME --out JOB.toml`: a complete job from a table of tests.
+
+The table has one row per test (columns `pipeline.schema.TEST_TABLE`); the job written
+names every key a user may want to change, with a comment saying what it means, and the
+model's free parameters with their priors. The bundled KFS jobs are written by the same
+function (`pipeline.studies.literature.write_jobs`), so there is one job writer.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from pipeline.io import UserError
+from pipeline.schema import JOB, TEST_TABLE, default
+
+# The free parameters a calibration of each variant starts from, and the priors that
+# differ from "registry default, scale 1 in the sampling coordinate". `alpha` stays fixed:
+# element tests see `B0` and `alpha` only through `K = B0 (1-alpha)^(5/2)`
+# (tests/test_facts.py), so freeing both adds a direction the data cannot see.
+FREE: dict[str, list[str]] = {
+    "seed": ["B0", "xi", "lambda", "lambda1"],
+    "alpha1": ["B0", "xi", "lambda", "lambda1", "alpha1"],
+}
+# alpha1 enters as alpha1 u*:v* with u* ~ 1e-3: O(10-100) is needed to matter
+PRIORS: dict[str, dict[str, float]] = {"alpha1": {"loc": 0.0, "scale": 30.0}}
+FIXED: dict[str, float] = {"alpha": 0.78}
+
+
+@dataclass
+class JobTemplate:
+    """What a job file says beyond its tests."""
+
+    name: str
+    model: str
+    output: str
+    points: int = default("job", "points")
+    description: str = ""
+    fixed: dict[str, float] = field(default_factory=dict)
+    sampler: dict[str, int] = field(default_factory=lambda: {
+        k: default("sampler", k) for k in ("chains", "warmup", "samples", "seed")})
+    header: str = ""
+
+
+def _toml(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    return repr(float(v)) if isinstance(v, float) else repr(v)
+
+
+def _meaning(section: str, name: str) -> str:
+    return next(k.meaning for k in JOB[section] if k.name == name)
+
+
+def job_text(tpl: JobTemplate, tests: list[dict]) -> str:
+    """A commented job file; `tests` are dicts of `[[tests]]` keys (paths as written)."""
+    from models.params import REGISTRY
+
+    if tpl.model not in FREE:
+        raise UserError(f"unknown model '{tpl.model}' (choose from {', '.join(FREE)})")
+    c = "" if not tpl.header else f"# {tpl.header}\n"
+    lines = [c + "# A calibration job: `gsh infer` this file. Every key is described in "
+             "docs/inputs.md.", "[job]",
+             f"name = {_toml(tpl.name)}",
+             f"model = {_toml(tpl.model)}  # {', '.join(FREE)}",
+             f"output = {_toml(tpl.output)}  # relative to where gsh runs",
+             f"points = {tpl.points}  # {_meaning('job', 'points')}"]
+    if tpl.description:
+        lines.append(f"description = {_toml(tpl.description)}")
+    lines.append("")
+    for t in tests:
+        lines.append("[[tests]]")
+        for k in TEST_TABLE:
+            if t.get(k.name) is not None and not (k.name == "holdout" and not t[k.name]):
+                lines.append(f"{k.name} = {_toml(t[k.name])}")
+        lines.append("")
+    free = FREE[tpl.model]
+    lines += ["[params]", "# calibrated; the others are fixed below or take their registry "
+              "defaults (models/params.py)", f"free = {json.dumps(free)}", "",
+              "[params.fixed]  # SI units"]
+    fixed = {**FIXED, **tpl.fixed}
+    if tpl.model == "seed":
+        fixed["alpha1"] = 0.0
+    for k, v in fixed.items():
+        lines.append(f"{k} = {_toml(float(v))}  # [{REGISTRY[k].unit}] {REGISTRY[k].doc}")
+    for n in free:
+        pr = PRIORS.get(n, {})
+        loc = pr.get("loc", REGISTRY[n].default)
+        lines += ["", f"[params.priors.{n}]  # {REGISTRY[n].doc}",
+                  f"loc = {_toml(float(loc))}  # prior median [{REGISTRY[n].unit}]",
+                  f"scale = {_toml(float(pr.get('scale', 1.0)))}  # sd in the sampling "
+                  "coordinate (docs/inputs.md)"]
+    lines += ["", "[sampler]  # pass needs max r-hat <= 1.01, bulk ESS >= 400, no divergences"]
+    lines += [f"{k} = {_toml(v)}  # {_meaning('sampler', k)}" for k, v in tpl.sampler.items()]
+    return "\n".join(lines) + "\n"
+
+
+def read_test_table(path: Path) -> list[dict]:
+    """Rows of a table of tests, checked; `UserError` names the table, row and column."""
+    from pipeline.data.curves import load_curve
+    from pipeline.schema import required_columns
+
+    if not path.is_file():
+        raise UserError(f"{path}: file not found")
+    try:
+        df = pd.read_csv(path, comment="#", dtype=str, keep_default_na=False)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot parse CSV ({exc})") from None
+    known = {k.name: k for k in TEST_TABLE}
+    bad = [c for c in df.columns if c.strip() not in known]
+    if bad:
+        raise UserError(f"{path}: unknown column '{bad[0]}' (known: {', '.join(known)})")
+    df.columns = [c.strip() for c in df.columns]
+    for k in TEST_TABLE:
+        if k.required and k.name not in df.columns:
+            raise UserError(f"{path}: missing column '{k.name}'")
+    if df.empty:
+        raise UserError(f"{path}: no tests listed")
+    rows, names = [], set()
+    for i, raw in df.iterrows():
+        where = f"{path}: row {i + 2}"
+        row: dict = {}
+        for col, cell in raw.items():
+            k, cell = known[col], cell.strip()
+            if cell == "":
+                if k.required:
+                    raise UserError(f"{where}: column '{col}' is empty")
+                continue
+            if k.type == "number":
+                try:
+                    x = float(cell)
+                except ValueError:
+                    raise UserError(f"{where}: column '{col}' must be a number, got {cell!r}"
+                                    ) from None
+                if not (math.isfinite(x) and x > 0):
+                    raise UserError(f"{where}: column '{col}' must be positive, got {cell}")
+                row[col] = x
+            elif k.type == "boolean":
+                if cell.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                    raise UserError(f"{where}: column '{col}' must be true or false")
+                row[col] = cell.lower() in ("true", "1", "yes")
+            else:
+                if k.choices and cell not in k.choices:
+                    raise UserError(f"{where}: column '{col}' = {cell!r} is not one of "
+                                    f"{', '.join(k.choices)}")
+                row[col] = cell
+        if row["name"] in names:
+            raise UserError(f"{where}: test name '{row['name']}' repeats")
+        names.add(row["name"])
+        f = Path(row["file"])
+        f = f if f.is_absolute() else path.parent / f
+        curve = load_curve(f, row.get("strain", default("tests", "strain")))
+        missing = [c for c in required_columns(row["kind"]) if c not in curve]
+        if missing:
+            raise UserError(f"{where}: {f} lacks column '{missing[0]}', which a "
+                            f"{row['kind']} test needs (docs/inputs.md)")
+        row["_path"] = f
+        rows.append(row)
+    if all(r.get("holdout", False) for r in rows):
+        raise UserError(f"{path}: every test is a holdout; at least one must be fitted")
+    return rows
+
+
+def init_job(table: str | Path, model: str, out: str | Path, name: str | None = None,
+             e_min: float | None = None, e_max: float | None = None,
+             force: bool = False) -> Path:
+    """Write a job for the tests of `table` to `out` and return its path.
+
+    `e_min`, `e_max` (index void ratios of the sand) set `rho_cp = rho_s/(1+e_min)` and
+    `rho_lp = rho_s/(1+e_max)`; without them the registry's densities are used, and a test
+    whose `e0` lies outside them is refused with the remedy.
+    """
+    from models.params import REGISTRY
+
+    table, out = Path(table), Path(out)
+    if out.exists() and not force:
+        raise UserError(f"{out}: exists (use --force to overwrite)")
+    if model not in FREE:
+        raise UserError(f"unknown model '{model}' (choose from {', '.join(FREE)})")
+    rows = read_test_table(table)
+    rho_s = {r.get("rho_s", default("tests", "rho_s")) for r in rows}
+    fixed: dict[str, float] = {}
+    if (e_min is None) != (e_max is None):
+        raise UserError("--e-min and --e-max go together (the sand's index void ratios)")
+    if e_min is not None:
+        if not 0 < e_min < e_max:
+            raise UserError(f"--e-min {e_min} must be positive and below --e-max {e_max}")
+        if len(rho_s) > 1:
+            raise UserError(f"{table}: tests of different rho_s ({sorted(rho_s)}) share one "
+                            "sand's index densities")
+        rs = rho_s.pop()
+        fixed = {"rho_cp": round(rs / (1 + e_min), 1), "rho_lp": round(rs / (1 + e_max), 1)}
+    cp = fixed.get("rho_cp", REGISTRY["rho_cp"].default)
+    lp = fixed.get("rho_lp", REGISTRY["rho_lp"].default)
+    for r in rows:
+        rs = r.get("rho_s", default("tests", "rho_s"))
+        if not rs / cp - 1 < r["e0"] < rs / lp - 1:
+            raise UserError(
+                f"{table}: test '{r['name']}': e0 = {r['e0']:g} outside the void ratios of "
+                f"random close and loose packing ({rs / cp - 1:.3f}, {rs / lp - 1:.3f}); "
+                "give the sand's index void ratios with --e-min and --e-max")
+    name = name or (out.stem if out.stem != "job" else out.parent.name)
+    base = out.parent.resolve()
+    tests = []
+    for r in rows:
+        t = {k: v for k, v in r.items() if not k.startswith("_")}
+        t["file"] = Path(os.path.relpath(r["_path"].resolve(), base)).as_posix()
+        tests.append(t)
+    tpl = JobTemplate(name=name, model=model, output=f"runs/{name}", fixed=fixed,
+                      header=f"written by gsh job init from {table.name}")
+    text = job_text(tpl, tests)
+    from pipeline.calibration.job import load_job
+    from pipeline.io import atomic_write
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(out, lambda tmp: tmp.write_text(text))
+    try:
+        load_job(out)  # what was written must parse as written
+    except UserError:
+        out.unlink()
+        raise
+    return out
