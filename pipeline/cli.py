@@ -101,7 +101,7 @@ def cmd_infer(args) -> int:
           + (f" ({'; '.join(diag['failed'])})" if diag["failed"] else "")
           + f" in {time.perf_counter() - t0:.0f} s; wrote {out}/")
     for n, v in {**fitted["parameters"], **fitted.get("derived", {})}.items():
-        flag = "" if v["constrained_by_data"] else "  (prior-dominated)"
+        flag = "" if v.get("constraint", "data") == "data" else f"  ({v['constraint']})"
         what = f"  = {v['definition']}" if "definition" in v else ""
         print(f"  {n:8s} median {v['median']:.4g}  94% HDI [{v['hdi94'][0]:.4g}, "
               f"{v['hdi94'][1]:.4g}] {v['unit']}{flag}{what}")

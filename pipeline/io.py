@@ -162,3 +162,17 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> None:
 def write_csv(df: pd.DataFrame, path: str | Path) -> None:
     """Write a curve table atomically, full float precision."""
     atomic_write(path, lambda tmp: df.to_csv(tmp, index=False, float_format="%.10g"))
+
+
+def shown_path(path: str | Path, base: str | Path | None = None) -> str:
+    """A path as outputs show it, never absolute: relative to `base` (e.g. a job's folder)
+    or else to the current directory when it lies inside one of them; else, with `base`,
+    relative to it with `..` steps; else the bare name."""
+    path = Path(path).resolve()
+    cwd = Path.cwd().resolve()
+    for start in ([Path(base).resolve()] if base is not None else []) + [cwd]:
+        if path.is_relative_to(start):
+            return path.relative_to(start).as_posix()
+    if base is not None:
+        return Path(os.path.relpath(path, Path(base).resolve())).as_posix()
+    return path.name

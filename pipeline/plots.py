@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from pipeline.io import atomic_write
@@ -152,3 +154,112 @@ def plot_peers(df: pd.DataFrame, path: str | Path) -> None:
            xticklabels=[f"{v:g}" for v in levels])
     ax.legend(fontsize=7)
     _save(fig, path)
+
+
+# The views of the field, per test kind: (x, y) of each panel, the first against eps_a.
+VIEWS: dict[str, tuple[tuple[str, str], ...]] = {
+    "drained_triaxial": (("eps_a", "q"), ("eps_a", "eps_v")),
+    "undrained_triaxial": (("eps_a", "q"), ("p", "q")),
+    "oedometric": (("eps_a", "sigma_a"), ("sigma_a", "e")),
+    "isotropic_compression": (("eps_a", "p"),),
+}
+AXES = {  # label (units, sign convention) and the factor from the stored value
+    "eps_a": ("axial strain eps_a [%] (compression +)", 100.0),
+    "eps_v": ("volumetric strain eps_v [%] (contraction +)", 100.0),
+    "q": ("q = sigma_a' - sigma_r' [kPa]", 1.0),
+    "p": ("p' = (sigma_a' + 2 sigma_r')/3 [kPa]", 1.0),
+    "sigma_a": ("axial stress sigma_a' [kPa]", 1.0),
+    "e": ("void ratio e [-]", 1.0),
+}
+
+
+def _legs(x: np.ndarray) -> list[slice]:
+    """Index ranges of the monotonic legs of a path (an oedometer's unload-reload), so a
+    band is filled leg by leg instead of across the turns."""
+    d = np.sign(np.diff(x))
+    # point i turns the path when the steps before and after it differ in sign
+    turns = [i for i in range(1, len(d)) if d[i] * d[i - 1] < 0]
+    edges = [0, *turns, len(x) - 1]
+    return [slice(a, b + 1) for a, b in itertools.pairwise(edges)]
+
+
+def _series(pr: dict, name: str, kind: str) -> dict:
+    """Data, median, bands and draws of one axis quantity of a prediction."""
+    if name == "eps_a":
+        return {"data": pr["eps_a"], "grid": True}
+    if name == "e":
+        return {"data": pr["e_data"], "median": pr["e_grid"], "draws_same": pr["e_grid"]}
+    out = {"data": pr[f"{name}_data"]}
+    for k in ("median", "lo", "hi", "model_lo", "model_hi", "draws"):
+        if f"{name}_{k}" in pr:
+            out[k] = pr[f"{name}_{k}"]
+    return out
+
+
+def _panel(ax, pr: dict, xname: str, yname: str, show_legend: bool) -> None:
+    xl, xs = AXES[xname]
+    yl, ys = AXES[yname]
+    X, Y = _series(pr, xname, pr["kind"]), _series(pr, yname, pr["kind"])
+    if X["data"] is not None and Y["data"] is not None:
+        ax.plot(xs * X["data"], ys * Y["data"], ".", ms=2.5, color="k", label="data", zorder=3)
+    if X.get("grid") and "median" in Y:
+        x = xs * pr["eps_a"]
+        for leg in _legs(pr["eps_a"]):
+            ax.fill_between(x[leg], ys * Y["lo"][leg], ys * Y["hi"][leg], color="C0",
+                            alpha=0.18, lw=0,
+                            label="94 % predictive (model + noise)" if leg.start == 0 else None)
+            ax.fill_between(x[leg], ys * Y["model_lo"][leg], ys * Y["model_hi"][leg],
+                            color="C0", alpha=0.45, lw=0,
+                            label="94 % model (no noise)" if leg.start == 0 else None)
+        ax.plot(x, ys * Y["median"], "-", color="C3", lw=1, label="posterior median")
+    elif "median" in X and "median" in Y:
+        xd = X.get("draws", X.get("draws_same"))
+        yd = Y.get("draws", Y.get("draws_same"))
+        if xd is not None and yd is not None:
+            xd, yd = np.atleast_2d(xd), np.atleast_2d(yd)
+            k = max(len(xd), len(yd))
+            for i in range(k):
+                ax.plot(xs * xd[min(i, len(xd) - 1)], ys * yd[min(i, len(yd) - 1)], "-",
+                        color="C0", lw=0.5, alpha=0.3,
+                        label="model, 20 draws (no noise)" if i == 0 else None)
+        ax.plot(xs * X["median"], ys * Y["median"], "-", color="C3", lw=1,
+                label="posterior median")
+    if xname == "sigma_a":
+        ax.set_xscale("log")
+    ax.set_xlabel(xl, fontsize=6)
+    ax.set_ylabel(yl, fontsize=6)
+    ax.tick_params(labelsize=6)
+    ax.grid(alpha=0.3)
+    if show_legend:
+        ax.legend(fontsize=5)
+
+
+def plot_predictions(preds: list[dict], fitted: set[str], which: int, title: str,
+                     path: str | Path) -> bool:
+    """One panel per test in its field view number `which` (`VIEWS`): data, posterior
+    median, 94 % model band and 94 % predictive band; failed tests say so. False if no test
+    has such a view."""
+    preds = [p for p in preds if len(VIEWS[p["kind"]]) > which]
+    if not preds:
+        return False
+    plt = _pyplot()
+    cols = min(5, len(preds))
+    rows = -(-len(preds) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.8 * rows), squeeze=False,
+                             constrained_layout=True)
+    for i, (ax, pr) in enumerate(zip(axes.ravel(), preds, strict=False)):
+        xname, yname = VIEWS[pr["kind"]][which]
+        _panel(ax, pr, xname, yname, show_legend=i == 0)
+        role = "fit" if pr["test"] in fitted else "held out"
+        fail = ""
+        if pr["failed_share"] >= 1:
+            fail = ", FAILS in every draw"
+        elif pr["failed_share"] > 0:
+            fail = f", {pr['failed_share']:.0%} of draws fail"
+        ax.set_title(f"{pr['test']} ({role}) p0 {pr['p0_kpa']:.0f} kPa, e0 {pr['e0']:.3f}{fail}",
+                     fontsize=7, color="#a00" if fail else "k")
+    for ax in axes.ravel()[len(preds):]:
+        ax.axis("off")
+    fig.suptitle(title, fontsize=9)
+    _save(fig, path)
+    return True

@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+import arviz as az
 import numpy as np
 import pandas as pd
 import pytest
@@ -121,7 +122,9 @@ def test_smoke_calibration_on_one_kfs_test(tmp_path):
 
     from pipeline.calibration.infer import run_job
     from pipeline.calibration.job import load_job
-    from pipeline.studies.literature import loo_table, predictive
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.predict import predictive
+    from pipeline.studies.literature import loo_table
 
     job_text = f"""
 [job]
@@ -161,10 +164,23 @@ map_steps = 20
     fitted = json.loads((out / "params_fitted.json").read_text())
     assert set(fitted["parameters"]) == {"lambda", "lambda1"}
     assert (out / "report.html").stat().st_size > 10_000
-    pred = predictive(job, out, job.holdout, draws=20)
+    post = az.from_netcdf(str(out / "posterior.nc")).posterior
+    pred = predictive(build_problem(job), post, job.holdout, draws=20)
     assert pred[0]["test"] == "TMD3" and 0.0 <= pred[0]["failed_share"] <= 1.0
     if pred[0]["failed_share"] < 1.0:
         assert pred[0]["q_rmse"] > 0 and 0.0 <= pred[0]["q_coverage"] <= 1.0
+        # the predictive band holds the model band: noise only widens it
+        assert np.all(pred[0]["q_lo"] <= pred[0]["q_model_hi"])
+        assert np.all(pred[0]["q_model_lo"] <= pred[0]["q_model_hi"])
+    else:
+        assert pred[0]["q_rmse"] == np.inf and pred[0]["q_coverage"] == 0.0
+    # report.html and metrics.csv of the run include the held-out test, and no absolute path
+    metrics = pd.read_csv(out / "metrics.csv")
+    assert list(metrics.test) == ["TMD2", "TMD3"]
+    assert list(metrics.role) == ["fit", "held out"]
+    html_text = (out / "report.html").read_text()
+    assert "TMD3" in html_text and str(tmp_path) not in html_text
+    assert str(tmp_path) not in (out / "params_fitted.json").read_text()
     loo, _ = loo_table(out)
     assert loo.n_data_points == 2 * 11
 

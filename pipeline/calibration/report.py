@@ -14,7 +14,7 @@ import numpy as np
 
 from pipeline import __version__
 from pipeline.calibration.diagnostics import verdict, write_json
-from pipeline.io import atomic_write
+from pipeline.io import atomic_write, shown_path
 
 
 def _flat(x: np.ndarray) -> np.ndarray:
@@ -126,32 +126,45 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
             "median": float(np.median(x)), "mean": float(np.mean(x)), "sd": float(np.std(x)),
             "hdi94": [float(lo), float(hi)], "unit": REGISTRY[n].unit,
             "posterior_to_prior_width": width_ratio,
-            "constrained_by_data": bool(width_ratio < 0.5),
+            **constraint(width_ratio, diag),
         }
         if coordinate(n, prob.spec.free) == "K":
             # the data constrain K, not B0: B0's marginal inherits the prior of 1 - alpha
-            fitted["parameters"][n]["constrained_by_data"] = False
+            fitted["parameters"][n].update(constraint(np.inf, diag))
             fitted["parameters"][n]["note"] = "only K = B0 (1-alpha)^(5/2) is identified"
             k = np.exp(z)
             fitted["derived"] = {"K": {
                 "definition": "B0 (1-alpha)^(5/2)", "median": float(np.median(k)),
                 "mean": float(np.mean(k)), "sd": float(np.std(k)),
                 "hdi94": [float(v) for v in np.exp(az.hdi(z, prob=0.94))], "unit": "Pa",
-                "posterior_to_prior_width": width_ratio,
-                "constrained_by_data": bool(width_ratio < 0.5)}}
+                "posterior_to_prior_width": width_ratio, **constraint(width_ratio, diag)}}
     units = {ch.sigma: ch.unit for ch in CHANNELS.values()}
     for n in noise:
         x = np.asarray(dt.posterior[n].values).ravel()
-        fitted["noise"][n] = {"median": float(np.median(x)), "unit": units[n]}
+        fitted["noise"][n] = {"median": float(np.median(x)), "mean": float(np.mean(x)),
+                              "sd": float(np.std(x)),
+                              "hdi94": [float(summ.loc[n, "hdi94_lb"]),
+                                        float(summ.loc[n, "hdi94_ub"])],
+                              "unit": units[n], "r_hat": float(summ.loc[n, "r_hat"]),
+                              "ess_bulk": float(summ.loc[n, "ess_bulk"])}
     fitted["fixed"] = {k: v for k, v in prob.base.to_dict().items() if k not in names}
     job = prob.job
     fitted["provenance"] = {
-        "job_file": str(job.path), "job_sha256": _sha(job.path), "model": job.model,
+        "job_file": shown_path(job.path), "job_sha256": _sha(job.path), "model": job.model,
         "package_version": __version__, "seed": job.seed,
-        "data": {str(t.file): _sha(t.file) for t in job.tests},
+        "data": {shown_path(t.file, job.path.parent): _sha(t.file) for t in job.tests},
         "verdict": diag["verdict"],
     }
     return summ, diag, fitted
+
+
+def constraint(width_ratio: float, diag: dict) -> dict:
+    """Whether the data constrain a parameter: its posterior sd in the sampling coordinate
+    below half the prior's, said only of a run that passed its diagnostics."""
+    if diag["verdict"] != "pass":
+        return {"constraint": "not assessed: diagnostics failed", "constrained_by_data": False}
+    ok = bool(width_ratio < 0.5)
+    return {"constraint": "data" if ok else "prior", "constrained_by_data": ok}
 
 
 def _png(fig) -> str:
@@ -193,7 +206,7 @@ def figures(prob, dt) -> dict[str, str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from models.likelihood import CHANNELS, OBSERVED, noise_names
+    from models.likelihood import noise_names
 
     names = [*prob.spec.free, *noise_names(prob.groups)]
     out = {}
@@ -213,34 +226,23 @@ def figures(prob, dt) -> dict[str, str]:
         fig = pair_figure(dt, list(prob.spec.free))
         out["pair"] = _png(fig)
         plt.close(fig)
-    T = len(prob.scenes)
-    labels = {"q": ("q [kPa]", 1.0), "eps_v": ("eps_v [%]", 100.0), "p": ("p' [kPa]", 1.0),
-              "sigma_a": ("sigma_a' [kPa]", 1.0)}
-    fig, axes = plt.subplots(T, 2, figsize=(10, 3 * T), squeeze=False, constrained_layout=True)
-    for i, t in enumerate(prob.job.tests):
-        ea = 100 * np.abs(prob.data[i]["eps_a"])
-        chans = OBSERVED[t.kind]
-        for j in range(2):
-            ax = axes[i, j]
-            if j >= len(chans):
-                ax.axis("off")
-                continue
-            c = chans[j]
-            label, scale = labels[c]
-            pp = np.asarray(dt.posterior_predictive[f"{c}_{i}"].values)
-            pp = pp.reshape(-1, pp.shape[-1]) * scale
-            lo, mid, hi = np.percentile(pp, [3, 50, 97], axis=0)
-            ax.fill_between(ea, lo, hi, alpha=0.3, label="94 % predictive")
-            ax.plot(ea, mid, label="predictive median")
-            raw = prob.curves[i]
-            ax.plot(100 * np.abs(raw.eps_a), raw[CHANNELS[c].column] * scale, "k.", ms=2,
-                    label="data")
-            ax.set(xlabel="eps_a [%]", ylabel=label,
-                   title=f"{t.name} ({t.kind}, p0 {t.p0_kpa:g} kPa, e0 {t.e0:g})")
-            if i == 0 and j == 0:
-                ax.legend(fontsize=7)
-    out["predictive"] = _png(fig)
-    plt.close(fig)
+    return out
+
+
+def prediction_figures(preds: list[dict], fitted: set[str]) -> dict[str, str]:
+    """The field's views of every test (fitted and held out) as base64 PNGs."""
+    import tempfile
+
+    from pipeline.plots import plot_predictions
+
+    out = {}
+    with tempfile.TemporaryDirectory() as d:
+        for which, title in ((0, "q against eps_a (oedometer: sigma_a')"),
+                             (1, "eps_v-eps_a (drained), q-p' (undrained), e-log sigma_a' "
+                                 "(oedometer)")):
+            path = Path(d) / f"{which}.png"
+            if plot_predictions(preds, fitted, which, title, path):
+                out[f"curves: {title}"] = base64.b64encode(path.read_bytes()).decode()
     return out
 
 
@@ -253,57 +255,92 @@ def write_outputs(prob, samples, extra, folder: Path, sampling_s: float, key) ->
     atomic_write(folder / "summary.csv", lambda tmp: table.to_csv(tmp, index_label="parameter"))
     write_json(folder / "params_fitted.json", fitted)
     write_json(folder / "diagnostics.json", diag)
-    figs = figures(prob, dt)
+    from pipeline.calibration.predict import metrics_frame, predictive
+
+    preds = predictive(prob, dt.posterior, [*prob.job.tests, *prob.job.holdout])
+    fitted_names = {t.name for t in prob.job.tests}
+    metrics = metrics_frame(preds, fitted_names)
+    atomic_write(folder / "metrics.csv", lambda tmp: metrics.to_csv(tmp, index=False))
+    figs = {**prediction_figures(preds, fitted_names), **figures(prob, dt)}
     atomic_write(folder / "report.html", lambda tmp: tmp.write_text(
-        render_html(prob, summ, diag, fitted, figs)))
+        render_html(prob, summ, diag, fitted, figs, metrics)))
 
 
-def render_html(prob, summ, diag, fitted, figs) -> str:
+def _num(x: float, spec: str = ".4g") -> str:
+    if x is None or not np.isfinite(x):
+        return "inf" if x is not None and np.isinf(x) else "-"
+    return format(x, spec)
+
+
+def render_html(prob, summ, diag, fitted, figs, metrics) -> str:
     job = prob.job
     ok = diag["verdict"] == "pass"
-    rows = "".join(
-        f"<tr><td>{html.escape(n)}<br><small>sampled as {html.escape(v['sampled_as'])}"
-        f"</small></td><td>{v['median']:.4g}</td><td>{v['sd']:.3g}</td>"
-        f"<td>[{v['hdi94'][0]:.4g}, {v['hdi94'][1]:.4g}]</td><td>{html.escape(v['unit'])}</td>"
-        f"<td>{summ.loc[n, 'r_hat']:.3f}</td><td>{summ.loc[n, 'ess_bulk']:.0f}</td>"
-        f"<td>{'yes' if v['constrained_by_data'] else 'no (prior-dominated)'}</td></tr>"
-        for n, v in fitted["parameters"].items())
-    rows += "".join(
-        f"<tr><td>{html.escape(n)} (derived)<br><small>{html.escape(v['definition'])}</small>"
-        f"</td><td>{v['median']:.4g}</td><td>{v['sd']:.3g}</td>"
-        f"<td>[{v['hdi94'][0]:.4g}, {v['hdi94'][1]:.4g}]</td><td>{html.escape(v['unit'])}</td>"
-        f"<td></td><td></td>"
-        f"<td>{'yes' if v['constrained_by_data'] else 'no (prior-dominated)'}</td></tr>"
-        for n, v in fitted.get("derived", {}).items())
+
+    def row(name, v, what, rhat, ess, constrained):
+        return (f"<tr><td>{html.escape(name)}<br><small>{html.escape(what)}</small></td>"
+                f"<td>{_num(v['median'])}</td><td>{_num(v['sd'], '.3g')}</td>"
+                f"<td>[{_num(v['hdi94'][0])}, {_num(v['hdi94'][1])}]</td>"
+                f"<td>{html.escape(v['unit'])}</td><td>{rhat}</td><td>{ess}</td>"
+                f"<td>{html.escape(constrained)}</td></tr>")
+
+    rows = "".join(row(n, v, f"sampled as {v['sampled_as']}", f"{summ.loc[n, 'r_hat']:.3f}",
+                       f"{summ.loc[n, 'ess_bulk']:.0f}", v["constraint"])
+                   for n, v in fitted["parameters"].items())
+    rows += "".join(row(f"{n} (derived)", v, v["definition"], "", "", v["constraint"])
+                    for n, v in fitted.get("derived", {}).items())
+    rows += "".join(row(n, v, "noise scale of the channel (half-normal prior)",
+                        f"{v['r_hat']:.3f}", f"{v['ess_bulk']:.0f}", "noise (not material)")
+                    for n, v in fitted["noise"].items())
+    spec_of = {t.name: t for t in (*job.tests, *job.holdout)}
     tests = "".join(
-        f"<li>{html.escape(t.name)}: {t.kind}, p0 = {t.p0_kpa:g} kPa, e0 = {t.e0:g}, "
-        f"strain {t.strain}, file <code>{html.escape(str(t.file))}</code></li>" for t in job.tests)
-    img = "".join(f"<h2>{k}</h2><img src='data:image/png;base64,{v}' style='max-width:100%'>"
-                  for k, v in figs.items())
+        f"<tr><td>{html.escape(m.test)}</td><td>{m.role}</td><td>{m.kind}</td>"
+        f"<td>{m.p0_kpa:g}</td><td>{m.e0:g}</td>"
+        f"<td><code>{html.escape(shown_path(spec_of[m.test].file, job.path.parent))}</code></td>"
+        f"<td>{m.stress_channel}</td><td>{_num(m.stress_rmse_kpa, '.3g')}</td>"
+        f"<td>{_num(100 * m.stress_rel_rmse, '.0f')} %</td>"
+        f"<td>{_num(m.stress_coverage, '.2f')}</td><td>{m.failed_share:.0%}</td></tr>"
+        for m in metrics.itertuples())
+    img = "".join(f"<h3>{html.escape(k)}</h3><img src='data:image/png;base64,{v}' "
+                  f"alt='{html.escape(k)}' style='max-width:100%'>" for k, v in figs.items())
     fails = "".join(f"<li>{html.escape(f)}</li>" for f in diag["failed"]) or "<li>none</li>"
+    gate = ("" if ok else "<p class='fail'><b>The chains did not pass their diagnostics.</b> "
+            "The values below describe where the chains were, not a converged posterior: no "
+            "parameter is called constrained, and the numbers are not a calibration to use. "
+            "Try more warmup and draws, tighter priors, or fewer free parameters.</p>")
     return f"""<!doctype html><html><head><meta charset="utf-8">
 <title>GSH calibration: {html.escape(job.name)}</title>
-<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}
+<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}}
 td,th{{padding:2px 8px;border-bottom:1px solid #ddd}}
 .pass{{color:#060}} .fail{{color:#a00}}</style>
 </head><body>
 <h1>GSH calibration: {html.escape(job.name)}</h1>
-<p>Model <b>{html.escape(job.model)}</b>; {len(job.tests)} test(s); {job.chains} chains x
-{job.samples} draws after {job.warmup} warmup; noise {html.escape(job.noise)};
-each curve resampled to {job.points} points. Sampling took {diag['sampling_seconds']:.0f} s.</p>
+<p>Model <b>{html.escape(job.model)}</b>; {len(job.tests)} test(s) fitted,
+{len(job.holdout)} held out; {job.chains} chains x {job.samples} draws after {job.warmup}
+warmup; noise {html.escape(job.noise)}; each curve resampled to {job.points} points.
+Sampling took {diag['sampling_seconds']:.0f} s.</p>
 <h2>Verdict: <span class="{'pass' if ok else 'fail'}">{diag['verdict'].upper()}</span></h2>
-<p>Pass needs max r-hat &le; 1.01, min bulk ESS &ge; 400 and no divergences. Measured: max r-hat
-{diag['rhat_max']:.3f}, min bulk ESS {diag['ess_bulk_min']:.0f}, {diag['divergences']}
-divergences, BFMI per chain {', '.join(f'{b:.2f}' for b in diag['bfmi_per_chain'])}.
-Failed checks:</p><ul>{fails}</ul>
-<h2>Fitted parameters (posterior median, sd, 94 % HDI)</h2>
-<table><tr><th>parameter</th><th>median</th><th>sd</th><th>94 % HDI</th><th>unit</th>
+<p>Pass needs max r-hat &le; 1.01, min bulk ESS &ge; 400 and no divergences, over every
+sampled quantity (the noise scales included). Measured: max r-hat {diag['rhat_max']:.3f},
+min bulk ESS {diag['ess_bulk_min']:.0f}, {diag['divergences']} divergences, BFMI per chain
+{', '.join(f'{b:.2f}' for b in diag['bfmi_per_chain'])}. Failed checks:</p><ul>{fails}</ul>
+{gate}
+<h2>Every sampled quantity (posterior median, sd, 94 % HDI)</h2>
+<table><tr><th>quantity</th><th>median</th><th>sd</th><th>94 % HDI</th><th>unit</th>
 <th>r-hat</th><th>ESS bulk</th><th>constrained by the data?</th></tr>{rows}</table>
-<p>"Constrained" means the posterior sd in the sampling coordinate is below half the
-prior's; otherwise the prior dominates and the value is not a finding of the data. With
-both B0 and alpha free, element tests see only K = B0 (1-alpha)^(5/2) (the energy is
-homogeneous of degree 5/2 in u): K is the finding, B0 and alpha separately are not.
+<p>"data" means the posterior sd in the sampling coordinate is below half the prior's;
+"prior" that the prior dominates and the value is not a finding of the data. It is said
+only of a run that passed. With both B0 and alpha free, element tests see only
+K = B0 (1-alpha)^(5/2) (the energy is homogeneous of degree 5/2 in u): K is the finding,
+B0 and alpha separately are not.
 Fixed parameters: <code>{html.escape(json.dumps(fitted['fixed']))}</code></p>
-<h2>Tests</h2><ul>{tests}</ul>
+<h2>Tests: fit and prediction</h2>
+<table><tr><th>test</th><th>role</th><th>kind</th><th>p0 [kPa]</th><th>e0</th><th>file</th>
+<th>stress</th><th>RMSE [kPa]</th><th>RMSE / peak</th><th>94 % coverage</th>
+<th>draws failing</th></tr>{tests}</table>
+<p>RMSE of the posterior-median curve against the curve resampled to the job's points;
+coverage: the share of points inside the 94 % predictive band (model + fitted noise). A
+test that fails in every draw has RMSE inf and coverage 0. In the figures the dark band is
+the model's own spread (no noise), the light band the predictive one; signs: compression
+positive.</p>
 {img}
 </body></html>"""

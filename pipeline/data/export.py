@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.io import UserError, atomic_write
+from pipeline.io import UserError, atomic_write, shown_path
 
 FORMATS = {"json": "json", "csv": "csv", "hdf5": "h5", "netcdf": "nc"}
 LAYOUT = "gsh-posterior-1"
@@ -63,7 +63,7 @@ def fitted_table(run: Path):
 def export_json(run: Path) -> dict:
     fitted, diag = _read_run(run)
     df = fitted_table(run)
-    doc = {"source": str(run), "model": fitted.get("provenance", {}).get("model"),
+    doc = {"source": shown_path(run), "model": fitted.get("provenance", {}).get("model"),
            "verdict": diag["verdict"],
            "fixed": {k: float(v) for k, v in fitted.get("fixed", {}).items()}}
     for kind, key in (("free", "parameters"), ("derived", "derived")):
@@ -113,7 +113,7 @@ def _write_hdf5(run: Path, dest: Path) -> None:
     def write(tmp):
         with h5py.File(tmp, "w") as f:
             f.attrs.update(model=str(fitted.get("provenance", {}).get("model")),
-                           verdict=diag["verdict"], source=str(run), layout=LAYOUT)
+                           verdict=diag["verdict"], source=shown_path(run), layout=LAYOUT)
             g = f.create_group("posterior")
             for name in df.name[df.kind == "free"]:
                 d = g.create_dataset(name, data=np.asarray(post[name].values, np.float64))

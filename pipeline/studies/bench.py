@@ -267,6 +267,6 @@ def run_infer(args) -> int:
         for n, v in fitted["parameters"].items():
             lo, hi = v["hdi94"]
             inside = "inside" if lo <= truth[n] <= hi else "OUTSIDE"
-            flag = "" if v["constrained_by_data"] else " (prior-dominated)"
+            flag = "" if v.get("constraint", "data") == "data" else f" ({v['constraint']})"
             print(f"  truth {n:8s} {truth[n]:.4g} {inside} 94% HDI [{lo:.4g}, {hi:.4g}]{flag}")
     return 0

@@ -85,57 +85,6 @@ def write_jobs() -> list[Path]:
     return out
 
 
-def predictive(job, run_dir: Path, tests, draws: int = 200, seed: int = 0) -> list[dict]:
-    """Posterior predictive of `tests` (fitted or held out) from a run's draws.
-
-    Per test and observed channel `c` (`OBSERVED[kind]`, e.g. `q`, `eps_v`): the resampled
-    data `c_data`, the median `c_median` and 94 % band `c_lo`, `c_hi` with the fitted
-    noise added, the RMSE of the median curve `c_rmse`, the share of data points inside
-    the band `c_coverage`; and the share of draws whose solve failed. Failed draws are
-    left out of the bands.
-    """
-    import arviz as az
-
-    from models.likelihood import CHANNELS, OBSERVED
-    from models.status import Status
-    from pipeline.calibration.infer import build_problem, scene_of_test, simulate_draws
-
-    prob = build_problem(job)
-    post = az.from_netcdf(str(run_dir / "posterior.nc")).posterior
-    rng = np.random.default_rng(seed)
-    total = post.sizes["chain"] * post.sizes["draw"]
-    pick = rng.choice(total, size=min(draws, total), replace=False)
-
-    def flat(name):
-        return np.asarray(post[name].values).reshape(-1)[pick]
-
-    vals = {n: flat(n) for n in job.free}
-    out = []
-    for t in tests:
-        scene, _, r = scene_of_test(job, t, prob.base, prob.spec)
-        res = simulate_draws(prob, scene, vals)
-        good = np.asarray(res.status == Status.OK)
-        row = {"test": t.name, "kind": t.kind, "p0_kpa": t.p0_kpa, "e0": t.e0,
-               "channels": OBSERVED[t.kind], "eps_a": r.eps_a.to_numpy(),
-               "failed_share": float(1 - good.mean())}
-        for c in OBSERVED[t.kind]:
-            ch = CHANNELS[c]
-            data = r[ch.column].to_numpy()
-            row[f"{c}_data"] = data
-            if not good.any():
-                continue
-            mean = np.asarray(ch.of(res))[good]
-            sig = np.asarray(post[ch.sigma].values).reshape(-1)[pick][good][:, None]
-            noisy = mean + rng.normal(size=mean.shape) * sig
-            row[f"{c}_median"] = np.median(mean, axis=0)
-            row[f"{c}_lo"], row[f"{c}_hi"] = np.quantile(noisy, [0.03, 0.97], axis=0)
-            row[f"{c}_coverage"] = float(np.mean((data >= row[f"{c}_lo"])
-                                                 & (data <= row[f"{c}_hi"])))
-            row[f"{c}_rmse"] = float(np.sqrt(np.mean((row[f"{c}_median"] - data) ** 2)))
-        out.append(row)
-    return out
-
-
 def loo_table(run_dir: Path):
     """PSIS-LOO over every observed point (every channel of every fitted test together);
     returns the ELPDData and the DataTree it was computed from."""
@@ -148,47 +97,6 @@ def loo_table(run_dir: Path):
     post = {v: np.asarray(dt.posterior[v].values) for v in dt.posterior.data_vars}
     tree = az.from_dict({"posterior": post, "log_likelihood": {"all": joint}})
     return az.loo(tree, var_name="all", pointwise=True), tree
-
-
-LABELS = {"q": ("q [kPa]", 1.0), "eps_v": ("eps_v [%] (contraction +)", 100.0),
-          "p": ("p' [kPa]", 1.0), "sigma_a": ("sigma_a' [kPa]", 1.0)}
-
-
-def _band_figure(preds: list[dict], fitted: set[str], which: int, title: str, path: Path):
-    """One panel per test with a channel number `which` (0: q or sigma_a; 1: eps_v or p):
-    data, posterior-median curve and 94 % predictive band against eps_a."""
-    from pipeline.plots import _pyplot, _save
-
-    preds = [p for p in preds if len(p["channels"]) > which]
-    if not preds:
-        return False
-    plt = _pyplot()
-    cols = min(5, len(preds))
-    rows = -(-len(preds) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.1 * cols, 2.6 * rows), squeeze=False,
-                             constrained_layout=True)
-    for ax, pr in zip(axes.ravel(), preds, strict=False):
-        c = pr["channels"][which]
-        label, scale = LABELS[c]
-        x = 100 * np.abs(pr["eps_a"])
-        ax.plot(x, scale * pr[f"{c}_data"], ".", ms=3, color="k", label="data")
-        if f"{c}_median" in pr:
-            ax.fill_between(x, scale * pr[f"{c}_lo"], scale * pr[f"{c}_hi"], alpha=0.3,
-                            label="94 % predictive")
-            ax.plot(x, scale * pr[f"{c}_median"], "-", label="posterior median")
-        role = "fit" if pr["test"] in fitted else "held out"
-        fail = f", {pr['failed_share']:.0%} failed" if pr["failed_share"] > 0 else ""
-        ax.set_title(f"{pr['test']} ({role}) p0 {pr['p0_kpa']:.0f}, e0 {pr['e0']:.3f}{fail}",
-                     fontsize=7)
-        ax.set_ylabel(label, fontsize=7)
-        ax.tick_params(labelsize=6)
-        ax.grid(alpha=0.3)
-    for ax in axes.ravel()[len(preds):]:
-        ax.axis("off")
-    axes[0, 0].legend(fontsize=6)
-    fig.suptitle(f"{title}: against axial strain eps_a [%]", fontsize=9)
-    _save(fig, path)
-    return True
 
 
 def _pair_figure(run_dir: Path, names: list[str], path: Path) -> None:
@@ -218,25 +126,22 @@ def report_job(name: str, run_dir: Path, dest: Path, redraw: bool = True) -> dic
         return _job_row(name, job, run_dir, pd.read_csv(dest / "metrics.csv"))
     for f in ("report.html", "summary.csv", "params_fitted.json", "diagnostics.json"):
         shutil.copy2(run_dir / f, dest / f)
-    preds = predictive(job, run_dir, [*job.tests, *job.holdout])
+    import arviz as az
+
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.predict import metrics_frame, predictive
+    from pipeline.plots import plot_predictions
+
+    prob = build_problem(job)
+    post = az.from_netcdf(str(run_dir / "posterior.nc")).posterior
+    preds = predictive(prob, post, [*job.tests, *job.holdout])
     fitted = {t.name for t in job.tests}
-    _band_figure(preds, fitted, 0, f"{name}: q (oedometer: sigma_a')", dest / "q_curves.png")
-    _band_figure(preds, fitted, 1, f"{name}: eps_v (drained), p' (undrained)",
-                 dest / "second_curves.png")
+    plot_predictions(preds, fitted, 0, f"{name}: q against eps_a (oedometer: sigma_a')",
+                     dest / "q_curves.png")
+    plot_predictions(preds, fitted, 1, f"{name}: eps_v-eps_a (drained), q-p' (undrained), "
+                     "e-log sigma_a' (oedometer)", dest / "second_curves.png")
     _pair_figure(run_dir, job.free, dest / "pair.png")
-    rows = []
-    for p in preds:
-        first = p["channels"][0]
-        row = {"test": p["test"], "kind": p["kind"],
-               "role": "fit" if p["test"] in fitted else "held out", "p0_kpa": p["p0_kpa"],
-               "e0": p["e0"], "failed_share": p["failed_share"],
-               "stress_channel": first, "stress_rmse_kpa": p.get(f"{first}_rmse", np.nan),
-               "stress_coverage": p.get(f"{first}_coverage", np.nan)}
-        for c in ("q", "eps_v", "p", "sigma_a"):
-            row[f"{c}_rmse"] = p.get(f"{c}_rmse", np.nan)
-            row[f"{c}_coverage"] = p.get(f"{c}_coverage", np.nan)
-        rows.append(row)
-    metrics = pd.DataFrame(rows)
+    metrics = metrics_frame(preds, fitted)
     atomic_write(dest / "metrics.csv", lambda t: metrics.to_csv(t, index=False))
     return _job_row(name, job, run_dir, metrics)
 
@@ -245,23 +150,16 @@ def _job_row(name: str, job, run_dir: Path, metrics: pd.DataFrame) -> dict:
     loo, _ = loo_table(run_dir)
     k = np.asarray(loo.pareto_k)
     diag = json.loads((run_dir / "diagnostics.json").read_text())
-    held = metrics[metrics.role == "held out"]
+    from pipeline.calibration.predict import aggregate
+
     return {"job": name, "model": job.model, "set": JOBS[name][0], "verdict": diag["verdict"],
             "failed": "; ".join(diag["failed"]), "rhat_max": diag["rhat_max"],
             "ess_bulk_min": diag["ess_bulk_min"], "divergences": diag["divergences"],
             "elpd_loo": float(loo.elpd), "elpd_loo_se": float(loo.se),
             "p_loo": float(loo.p), "pareto_k_threshold": float(loo.good_k),
             "pareto_k_bad": int(np.sum(k > loo.good_k)),
-            "points": int(k.size),
-            "stress_rmse_fit_kpa": float(metrics[metrics.role == "fit"].stress_rmse_kpa.mean()),
-            "stress_rmse_heldout_kpa": float(held.stress_rmse_kpa.mean()) if len(held)
-            else np.nan,
-            "stress_coverage_fit": float(metrics[metrics.role == "fit"].stress_coverage.mean()),
-            "stress_coverage_heldout": float(held.stress_coverage.mean()) if len(held)
-            else np.nan,
-            "eps_v_coverage_heldout": float(held.eps_v_coverage.mean()) if len(held)
-            else np.nan, "heldout_failed_share": float(held.failed_share.mean()) if len(held)
-            else np.nan, "sampling_s": diag["sampling_seconds"]}
+            "points": int(k.size), **aggregate(metrics),
+            "sampling_s": diag["sampling_seconds"]}
 
 
 def failed_job(name: str, job, reason: str, dest: Path) -> dict:
@@ -298,34 +196,104 @@ def compare_variants(runs: dict[str, Path]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _fmt(x, spec: str = ".3g") -> str:
+    """A number for a table cell: '-' for missing, 'inf' spelled out."""
+    if x is None or (isinstance(x, float) and np.isnan(x)):
+        return "-"
+    if isinstance(x, float) and np.isinf(x):
+        return "inf"
+    return format(x, spec)
+
+
+def short_answer(rows: pd.DataFrame, cmp: pd.DataFrame) -> list[str]:
+    """The first lines of the index, read off the tables: how many runs pass, which variant
+    LOO prefers on each set (with the difference and its standard error), how close."""
+    ok = rows[rows.verdict == "pass"]
+    lines = [f"{len(ok)} of {len(rows)} calibrations pass their diagnostics"
+             + ("." if len(ok) else ": no result here is a converged posterior; the numbers "
+                "below describe where the chains were, not a fit to trust.")]
+    for set_name, g in cmp.groupby("set", sort=False) if len(cmp) else []:
+        g = g.sort_values("rank")
+        best, other = g.iloc[0], g.iloc[1]
+        r = rows[(rows.set == set_name) & (rows.model == best.model)].iloc[0]
+        lines.append(
+            f"{set_name}: LOO prefers <b>{best.model}</b> over {other.model} by "
+            f"{_fmt(other.elpd_diff, '.0f')} +- {_fmt(other.dse, '.0f')} (elpd); its median q "
+            f"RMSE is {_fmt(100 * r.stress_rel_rmse_fit_median, '.0f')} % of the peak "
+            f"measured q on fitted tests and "
+            f"{_fmt(100 * r.stress_rel_rmse_heldout_median, '.0f')} % on held-out ones"
+            + (f" ({int(r.tests_failed_heldout)} held-out test(s) fail in every draw)"
+               if r.tests_failed_heldout else "") + ".")
+    return lines
+
+
+def compact_table(rows: pd.DataFrame, cmp: pd.DataFrame) -> pd.DataFrame:
+    """Model, set, verdict, RMSE fitted / held out, coverage, LOO rank: one line per job."""
+    out = []
+    for r in rows.itertuples():
+        c = cmp[(cmp.set == r.set) & (cmp.model == r.model)] if len(cmp) else cmp
+        rank = (f"{int(c['rank'].iloc[0]) + 1}" + ("" if c["rank"].iloc[0] == 0 else
+                f" (-{c.elpd_diff.iloc[0]:.0f} +- {c.dse.iloc[0]:.0f})")) if len(c) else "-"
+        if str(r.verdict).startswith("failed"):
+            out.append({"set": r.set, "model": r.model, "verdict": "no finite posterior"})
+            continue
+        out.append({
+            "set": r.set, "model": r.model,
+            "verdict": "pass" if r.verdict == "pass" else f"FAIL: {r.failed}",
+            "q RMSE / peak q, fitted (median)": _fmt(100 * r.stress_rel_rmse_fit_median, ".0f")
+            + " %",
+            "held out (median)": _fmt(100 * r.stress_rel_rmse_heldout_median, ".0f") + " %",
+            "q RMSE fitted / held out [kPa] (mean)":
+                f"{_fmt(r.stress_rmse_fit_kpa, '.0f')} / {_fmt(r.stress_rmse_heldout_kpa, '.0f')}",
+            "94 % band coverage fitted / held out":
+                f"{_fmt(r.stress_coverage_fit, '.2f')} / {_fmt(r.stress_coverage_heldout, '.2f')}",
+            "held-out tests failing": f"{int(r.tests_failed_heldout)} of {int(r.tests_heldout)}",
+            "LOO rank in its set": rank})
+    return pd.DataFrame(out)
+
+
 def index_html(rows: pd.DataFrame, cmp: pd.DataFrame) -> str:
     import html
 
-    def table(df: pd.DataFrame) -> str:
-        return df.to_html(index=False, float_format=lambda x: f"{x:.4g}", border=0)
+    def table(df: pd.DataFrame, cls: str = "") -> str:
+        body = df.to_html(index=False, border=0, na_rep="-", escape=True,
+                          float_format=lambda x: _fmt(x, ".4g"))
+        return f"<div class='{cls}'>{body}</div>"
 
     def section(r) -> str:
-        head = (f"<h2>{html.escape(r.job)}</h2><p>verdict <b>{html.escape(r.verdict)}</b> "
-                f"{html.escape(str(r.failed))}")
+        head = (f"<h3 id='{r.job}'>{html.escape(r.job)}</h3><p>verdict <b>"
+                f"{html.escape(r.verdict)}</b> {html.escape(str(r.failed))}")
         if r.verdict.startswith("failed: no finite"):
             return head + (f"; <a href='{r.job}/prior_failures.csv'>failures over 256 prior "
                            "draws</a></p>")
         return head + (f"; <a href='{r.job}/report.html'>full report</a>, "
                        f"<a href='{r.job}/metrics.csv'>metrics</a>, "
                        f"<a href='{r.job}/params_fitted.json'>params_fitted.json</a></p>"
-                       f"<img src='{r.job}/q_curves.png' width='100%'>"
-                       f"<img src='{r.job}/second_curves.png' width='100%'>"
-                       f"<img src='{r.job}/pair.png' width='45%'>")
+                       f"<img src='{r.job}/q_curves.png' alt='{r.job}: q curves' width='100%'>"
+                       f"<img src='{r.job}/second_curves.png' alt='{r.job}: second view' "
+                       "width='100%'>"
+                       f"<img src='{r.job}/pair.png' alt='{r.job}: pair plot' width='45%'>")
 
-    parts = [section(r) for r in rows.itertuples()]
+    answer = "".join(f"<li>{x}</li>" for x in short_answer(rows, cmp))
+    parts = "".join(section(r) for r in rows.itertuples())
     return ("<!doctype html><html><head><meta charset='utf-8'><title>KFS calibration</title>"
-            "<style>body{font-family:sans-serif;max-width:1400px;margin:auto}"
-            "td,th{padding:2px 8px}</style></head><body>"
+            "<style>body{font-family:sans-serif;max-width:1200px;margin:auto;padding:0 1em}"
+            "td,th{padding:2px 8px;border-bottom:1px solid #ddd;font-size:90%}"
+            ".wide{overflow-x:auto}</style></head><body>"
             "<h1>GSH on Karlsruhe fine sand (Wichtmann &amp; Triantafyllidis 2016)</h1>"
-            "<p>Read <a href='README.md'>README.md</a> for what fits and what does not.</p>"
-            f"<h2>Jobs</h2>{table(rows)}<h2>Model comparison (PSIS-LOO)</h2>"
-            f"{table(cmp) if len(cmp) else '<p>fewer than two variants run</p>'}"
-            + "".join(parts) + "</body></html>")
+            f"<h2>Short answer</h2><ul>{answer}</ul>"
+            f"{table(compact_table(rows, cmp))}"
+            "<p>RMSE of the posterior-median curve; relative to each test's peak measured "
+            "|q| (oedometer: sigma_a'). A test whose solve fails in every draw counts with "
+            "RMSE inf and coverage 0. Coverage is the share of points inside the 94 % "
+            "predictive band, which includes the fitted noise: wide noise makes it high "
+            "without a good fit. What this means and what is missing: "
+            "<a href='README.md'>README.md</a>.</p>"
+            f"<h2>Jobs</h2>{parts}"
+            "<h2>All numbers</h2><p>jobs.csv:</p>"
+            f"{table(rows, 'wide')}<p>comparison.csv (PSIS-LOO, az.compare):</p>"
+            f"{table(cmp, 'wide') if len(cmp) else '<p>fewer than two variants run</p>'}"
+            "</body></html>")
 
 
 def run(out: str | Path | None = None, only: list[str] | None = None, reuse: bool = False,
