@@ -42,28 +42,36 @@ def _save(fig, path) -> None:
     plt.close(fig)
 
 
-def plot_work_precision(df: pd.DataFrame, path: str | Path) -> None:
-    """Log-log error (`err_norm`, 1 = target) against run time, one panel per scene, one
-    line per (terms, solver); the Pareto front circled, the scene default starred."""
+def plot_work_precision(df: pd.DataFrame, path: str | Path, model_target: float) -> None:
+    """Log-log error against run time, one column per scene, one line per (terms, solver):
+    top row the solver's own error (`err_norm_self`, judged against the solver target 1),
+    bottom row the error against the full model (`err_norm`, judged against the model
+    target 10); each target drawn where it is judged, the Pareto front circled, the
+    scene's default starred."""
     plt = _pyplot()
     scenes = list(dict.fromkeys(df.scene))
-    fig, axes = plt.subplots(1, len(scenes), figsize=(4.2 * len(scenes), 4),
+    fig, axes = plt.subplots(2, len(scenes), figsize=(4.2 * len(scenes), 7.5),
                              constrained_layout=True, squeeze=False)
-    for ax, sc in zip(axes[0], scenes, strict=True):
-        g = df[(df.scene == sc) & (df.err_norm > 0)]
-        for (terms, solver), h in g.groupby(["terms_name", "solver"], sort=False):
-            h = h.sort_values("time_s")
-            ax.loglog(h.time_s * 1e3, h.err_norm, "-", marker=".", label=f"{terms}, {solver}")
-        front = g[g.pareto].sort_values("time_s")
-        ax.loglog(front.time_s * 1e3, front.err_norm, "o", mfc="none", mec="k", ms=9,
-                  label="Pareto front")
-        d = g[g.is_default]
-        ax.loglog(d.time_s * 1e3, d.err_norm, "*", color="red", ms=14, label="default")
-        ax.axhline(1.0, color="grey", ls="--", lw=1)
-        ax.set(title=sc, xlabel="run time after JIT [ms]",
-               ylabel="error / target (vs full model)")
-        ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=6)
+    rows = (("err_norm_self", 1.0, "solver error / 1e-4 stress, 1e-5 strain",
+             "solver target"),
+            ("err_norm", model_target, "error vs full model / 1e-4 stress, 1e-5 strain",
+             f"model target (x{model_target:g})"))
+    for k, (col, target, ylabel, tname) in enumerate(rows):
+        for ax, sc in zip(axes[k], scenes, strict=True):
+            g = df[(df.scene == sc) & (df[col] > 0)]
+            for (terms, solver), h in g.groupby(["terms_name", "solver"], sort=False):
+                h = h.sort_values("time_s")
+                ax.loglog(h.time_s * 1e3, h[col], "-", marker=".", label=f"{terms}, {solver}")
+            if col == "err_norm":
+                front = g[g.pareto].sort_values("time_s")
+                ax.loglog(front.time_s * 1e3, front[col], "o", mfc="none", mec="k", ms=9,
+                          label="Pareto front")
+            d = g[g.is_default]
+            ax.loglog(d.time_s * 1e3, d[col], "*", color="red", ms=14, label="default")
+            ax.axhline(target, color="k", ls="--", lw=1, label=f"{tname}: below passes")
+            ax.set(title=sc, xlabel="run time after JIT [ms]", ylabel=ylabel)
+            ax.grid(alpha=0.3, which="both")
+            ax.legend(fontsize=6)
     _save(fig, path)
 
 
@@ -263,3 +271,39 @@ def plot_predictions(preds: list[dict], fitted: set[str], which: int, title: str
     fig.suptitle(title, fontsize=9)
     _save(fig, path)
     return True
+
+
+STATUS_COLOURS = {"ok": "C2", "yield": "C1", "close_packing": "C4", "control": "C3",
+                  "nonfinite": "k", "lost_contact": "C5", "max_steps": "C7", "solver": "C8"}
+
+
+def plot_stability(df: pd.DataFrame, path: str | Path) -> None:
+    """`gsh bench stability` at a glance: per case the share of output points that are valid
+    (the bar), coloured by the status the run reports, the strain where it stops, the run
+    time, and whether the status is the expected one."""
+    plt = _pyplot()
+    df = df.iloc[::-1].reset_index(drop=True)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 0.38 * len(df) + 1.4), sharey=True,
+                                 gridspec_kw={"width_ratios": [3, 2]}, constrained_layout=True)
+    share = df.valid_points / df.points
+    colours = [STATUS_COLOURS.get(s, "C9") for s in df.status]
+    ax.barh(df.index, share, color=colours)
+    for i, r in df.iterrows():
+        where = "" if r.status == "ok" else (
+            f"  {r.status} at eps_a {r.fail_eps_a:.3g}" if np.isfinite(r.fail_eps_a)
+            else f"  {r.status} at point {int(r.valid_points)}/{int(r.points)}")
+        flag = "" if r.as_expected else "  UNEXPECTED"
+        bad = "  UNFLAGGED NON-FINITE" if r.unflagged_nonfinite else ""
+        ax.text(min(share[i], 1.0) + 0.01, i, where + flag + bad, va="center", fontsize=7)
+    ax.set_yticks(df.index, df.case, fontsize=7)
+    ax.set_xlim(0, 1.6)
+    ax.set_xlabel("share of output points valid (bar colour: reported status)")
+    from matplotlib.patches import Patch
+
+    ax.legend(handles=[Patch(color=c, label=s) for s, c in STATUS_COLOURS.items()
+                       if s in set(df.status)], fontsize=7, loc="lower right")
+    bx.barh(df.index, 1e3 * df.time_s, color="0.5")
+    bx.set_xscale("log")
+    bx.set_xlabel("time per solve [ms], compiled\n(float32: its whole process)", fontsize=8)
+    ax.set_title("stiff and extreme cases: what each run reports", fontsize=9)
+    _save(fig, path)

@@ -40,6 +40,7 @@ import math
 import statistics
 import time
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -510,7 +511,8 @@ def run(out_dir: str | None, quick: bool = False, log=print) -> int:
     log("work-precision (error against the full model, time after JIT):")
     wp = pd.DataFrame(work_precision(runner, names, quick, log))
     wp["pareto"] = pareto(wp)
-    save("work_precision.csv", wp, plots.plot_work_precision)
+    save("work_precision.csv", wp, partial(plots.plot_work_precision,
+                                           model_target=MODEL_FACTOR))
     rec = recommend(wp)
     save("recommended.csv", rec)
     log("reductions (against the full model):")

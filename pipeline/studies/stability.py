@@ -245,5 +245,8 @@ def run(out_dir: str | None, small: bool = False) -> int:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         atomic_write(out / "stability.csv", lambda tmp: df.to_csv(tmp, index=False))
-        print(f"  wrote {out / 'stability.csv'}")
+        from pipeline.plots import plot_stability
+
+        plot_stability(df, out / "stability.png")
+        print(f"  wrote {out / 'stability.csv'} and stability.png")
     return 0 if bad == 0 else 1
