@@ -183,15 +183,34 @@ def prior_failures(prob: Problem, starts: np.ndarray, n: int = 64) -> str:
 
 def simulate_draws(prob: Problem, scene, values: dict):
     """`simulate` of one scene for every parameter draw in `values` (canonical names ->
-    arrays), one compiled, vmapped call with the problem's solver for the scene."""
-    import jax
+    arrays), one vmapped call with the problem's solver for the scene. The scene is an
+    argument of the compiled program, not a constant in it: tests of one structure (kind,
+    points, terms, turns) share one compilation."""
+    from dataclasses import replace
 
-    from models.integrate import simulate
-    from models.likelihood import solver_for, with_values
+    from models.likelihood import solver_for
 
     solver = solver_for(prob.spec, scene)
-    return jax.jit(jax.vmap(lambda v: simulate(with_values(prob.base, v), scene, solver)))(
-        values)
+    # the static strain step only chose the solver (done); unified so it splits no cache
+    return _simulate_many(prob.base, values, replace(scene, strain_step=0.0), solver)
+
+
+def _simulate_many(base, values: dict, scene, solver):
+    import jax
+
+    global _SIMULATE_MANY
+    if _SIMULATE_MANY is None:
+        from models.integrate import simulate
+        from models.likelihood import with_values
+
+        def many(base, values, scene, solver):
+            return jax.vmap(lambda v: simulate(with_values(base, v), scene, solver))(values)
+
+        _SIMULATE_MANY = jax.jit(many, static_argnums=3)
+    return _SIMULATE_MANY(base, values, scene, solver)
+
+
+_SIMULATE_MANY = None
 
 
 def failure_table(prob: Problem, latents: np.ndarray):
