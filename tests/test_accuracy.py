@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 import models
-from pipeline import accuracy as A
+from pipeline.studies import accuracy as A
 
 
 def _res(q, p, eps_v, eps_a, status=0, valid=None):

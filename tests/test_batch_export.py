@@ -115,6 +115,7 @@ def batch_run(batch_dir):
     return {"done_before_kill": done, "summary": summary, "rows": rows, "out": out}
 
 
+@pytest.mark.slow
 def test_batch_survives_a_kill_and_isolates_the_failing_job(batch_run):
     assert len(batch_run["done_before_kill"]) == 1, "killed before (or after) a job completed"
     rows = {r["job"]: r for r in batch_run["rows"]}
@@ -132,6 +133,7 @@ def test_batch_survives_a_kill_and_isolates_the_failing_job(batch_run):
     assert not (batch_run["out"] / "bad").exists()  # no half-written output folder
 
 
+@pytest.mark.slow
 def test_rerun_skips_completed_jobs(batch_dir, batch_run):
     from pipeline.calibration.batch import run_batch
 
@@ -153,6 +155,7 @@ def test_batch_file_errors_name_the_entry(tmp_path):
         load_batch(tmp_path / "b.toml")
 
 
+@pytest.mark.slow
 def test_export_round_trips(batch_run, tmp_path):
     from pipeline.data.export import export, read_hdf5
 

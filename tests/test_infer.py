@@ -89,6 +89,7 @@ def tiny_run(tmp_path_factory):
     return job, out
 
 
+@pytest.mark.slow
 def test_outputs_are_complete_and_round_trip(tiny_run):
     _, out = tiny_run
     for name in ("posterior.nc", "summary.csv", "params_fitted.json", "diagnostics.json",
@@ -111,6 +112,7 @@ def test_outputs_are_complete_and_round_trip(tiny_run):
     assert np.isfinite(loo.elpd)
 
 
+@pytest.mark.slow
 def test_run_passes_its_diagnostics(tiny_run):
     _, out = tiny_run
     diag = json.loads((out / "diagnostics.json").read_text())
@@ -131,6 +133,7 @@ def test_verdict_names_each_failed_threshold():
     assert verdict(float("nan"), 500.0, 0, 0)["verdict"] == "fail"  # NaN r-hat is no pass
 
 
+@pytest.mark.slow
 def test_truth_inside_the_94_percent_interval(tiny_run):
     _, out = tiny_run
     truth = json.loads((BUNDLED / "truth.json").read_text())["parameters"]
@@ -144,6 +147,7 @@ def test_truth_inside_the_94_percent_interval(tiny_run):
     assert fitted["fixed"]["B0"] == 5.0e9
 
 
+@pytest.mark.slow
 def test_failed_solve_is_an_infinite_potential_not_nan(tiny_run):
     from models.likelihood import make_potential
     from pipeline.calibration.infer import build_problem

@@ -115,14 +115,14 @@ def test_holdout_tests_are_parsed_apart(tmp_path):
         load_job(bad)
 
 
+@pytest.mark.slow
 def test_smoke_calibration_on_one_kfs_test(tmp_path):
     """One measured curve, two free parameters, a few draws: the real-data path (MAP,
     NUTS, outputs, held-out prediction, LOO) runs end to end and says what it found."""
     import json
 
-    from pipeline.calibration.infer import run_job
+    from pipeline.calibration.infer import build_problem, run_job
     from pipeline.calibration.job import load_job
-    from pipeline.calibration.infer import build_problem
     from pipeline.calibration.predict import predictive
     from pipeline.studies.literature import loo_table
 
@@ -185,6 +185,7 @@ map_steps = 20
     assert loo.n_data_points == 2 * 11
 
 
+@pytest.mark.slow
 def test_a_model_that_cannot_describe_a_test_is_reported_not_sampled(tmp_path):
     """Where every starting point has a test whose solve fails, the run stops with one line
     naming the test, the failure and where it happens, and writes no output folder. The

@@ -3,8 +3,9 @@ uniformity is known to hold, and known to fail when the posterior is shifted), a
 few replications of the GSH problem (what four replications can support)."""
 
 import numpy as np
+import pytest
 
-from pipeline import sbc
+from pipeline.studies import sbc
 
 
 def _normal_sbc(shift: float, reps: int = 400, L: int = 99, seed: int = 1):
@@ -37,6 +38,7 @@ def test_bins_divide_the_ranks():
     assert sbc._bins(49, 4) == 1
 
 
+@pytest.mark.slow
 def test_small_gsh_sbc():
     rows, summary, ranks = sbc.run_sbc(reps=4, warmup=100, samples=100, thin=2, seed=3,
                                        points=11, log=lambda *a, **k: None)

@@ -87,6 +87,7 @@ def test_job_init_writes_a_job_that_runs_as_written(tmp_path):
     assert len(prob.scenes) == 2
 
 
+@pytest.mark.slow
 def test_job_init_gives_the_map_search_finite_starting_points(tmp_path):
     """`gsh infer` needs a finite potential at some of its screened starts (prior medians
     and prior draws); the written priors must give it that on a real sand."""
