@@ -121,7 +121,9 @@ def report_job(name: str, run_dir: Path, dest: Path, redraw: bool = True) -> dic
     job = load_job(JOBS_DIR / name / "job.toml", output=run_dir)
     dest.mkdir(parents=True, exist_ok=True)
     current = (dest / "metrics.csv").is_file() and (
-        (dest / "metrics.csv").stat().st_mtime > (run_dir / "posterior.nc").stat().st_mtime)
+        (dest / "metrics.csv").stat().st_mtime > (run_dir / "posterior.nc").stat().st_mtime) and (
+        "stress_rel_rmse" in (dest / "metrics.csv").read_text().split("\n", 1)[0])
+    # (metrics of an earlier layout are recomputed)
     if not redraw and current:
         return _job_row(name, job, run_dir, pd.read_csv(dest / "metrics.csv"))
     for f in ("report.html", "summary.csv", "params_fitted.json", "diagnostics.json"):
