@@ -108,3 +108,15 @@ def test_bundled_example_scenes_load():
     for path in sorted((ROOT / "data/scenes").glob("*.json")):
         scene = load_scene(path, params, cap=cap)
         assert scene.n >= 2
+
+
+def test_compilation_cache_folder(monkeypatch, tmp_path):
+    from pipeline.cli import cache_dir
+
+    monkeypatch.setenv("GSH_CACHE_DIR", str(tmp_path / "c"))
+    assert cache_dir() == str(tmp_path / "c")
+    monkeypatch.setenv("GSH_CACHE_DIR", "")
+    assert cache_dir() is None  # set empty: off
+    monkeypatch.delenv("GSH_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir() == str(tmp_path / "xdg" / "gsh" / "jax")
