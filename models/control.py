@@ -1,6 +1,6 @@
 """Mixed control: the unknown velocity-gradient components of an element test.
 
-The controlled stresses follow their program when (DESIGN.md section 2)
+The controlled stresses follow their program when (docs/physics.md)
 
     d/dt sigma^s_i(u, rho) = d/dt target_i + (target_i - sigma^s_i)/t_c,
 

@@ -1,7 +1,7 @@
 """The GSH likelihood as a NumPyro model: a plain function over pure `simulate`.
 
 Free parameters are sampled in unconstrained, better identified coordinates
-(DESIGN.md section 5) and mapped back to canonical names as deterministic sites:
+(docs/physics.md) and mapped back to canonical names as deterministic sites:
 
 | parameter | coordinate |
 |---|---|

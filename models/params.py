@@ -1,7 +1,7 @@
 """GSH material parameters: the registry of canonical names and the `Params` PyTree.
 
 The registry is the one place where a parameter's unit, physical bounds, default and
-meaning are written down (DESIGN.md section 5). `Params` is the typed container the
+meaning are written down (rendered into docs/inputs.md). `Params` is the typed container the
 integrator takes: a NamedTuple, hence a PyTree, so the same code is `jit`-ed, `vmap`-ped
 over parameter sets and differentiated with respect to any field.
 
@@ -131,7 +131,7 @@ class ParamError(ValueError):
 
 
 def has_cap(values: Mapping[str, float]) -> bool:
-    """`C` is used only when all of k1, k2, k3, Delta1 are given (DESIGN.md section 7)."""
+    """`C` is used only when all of k1, k2, k3, Delta1 are given (den5; docs/physics.md)."""
     return all(values.get(k) is not None for k in CAP_NAMES)
 
 

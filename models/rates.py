@@ -1,7 +1,7 @@
 """The uniform GSH equations of an element test, in principal components.
 
 For spatially uniform fields all gradients vanish and GSH reduces to ODEs in time
-(DESIGN.md section 1). Arrays `u`, `v`, `sigma` are principal 3-vectors (xx, yy, zz);
+(docs/physics.md). Arrays `u`, `v`, `sigma` are principal 3-vectors (xx, yy, zz);
 GSH signs: `Delta = -u_ll > 0` and `sigma > 0` in compression, `v_zz < 0` in axial
 compression.
 """

@@ -3,7 +3,7 @@
 A triaxial element test has two independent principal directions, radial `r` (xx = yy)
 and axial `a` (zz). A scene says, per direction, whether the velocity gradient is
 prescribed or unknown; unknown components are found each step so that the controlled
-stress follows its program (DESIGN.md section 2). Control matrices, `?` unknown:
+stress follows its program (docs/physics.md). Control matrices, `?` unknown:
 
     drained_triaxial      [?,0,0] [0,?,0] [0,0,-r]   sigma_rr = p0 held
     undrained_triaxial    [r/2,0,0] [0,r/2,0] [0,0,-r]   isochoric
@@ -38,7 +38,7 @@ KINDS = (
     "cyclic_triaxial",
 )
 
-# The cheapest accurate terms per scene (DESIGN.md section 3): monotonic laboratory tests
+# The cheapest accurate terms per scene (docs/physics.md): monotonic laboratory tests
 # are slow against the T_g relaxation, so T_g is stationary; stress cycles are not (the
 # seed: "T_g oscillates and never has time to grow to its stationary value").
 DEFAULT_TERMS: dict[str, Terms] = {

@@ -1,4 +1,4 @@
-"""Which terms of the uniform GSH equations a scene keeps (DESIGN.md section 3).
+"""Which terms of the uniform GSH equations a scene keeps (docs/physics.md).
 
 A `Terms` is static configuration (hashable, not traced): changing it recompiles, while
 parameters stay traced. The full model is `Terms(Tg="dynamic", cap=..., P_T=True,

@@ -1,7 +1,7 @@
 """Model variants: named, small additions to the seed's rate equations and stress.
 
 `seed` is the model of the seed paper. `alpha1` is the [later GSH] term by which shear
-sustains compression (DESIGN.md section 1, optional variant), with the reciprocal stress
+sustains compression (docs/physics.md, optional variant), with the reciprocal stress
 that energy conservation requires. A new variant (e.g. a state-dependent `lambda`) is one
 more `Variant` entry; the data judge it against the others (model comparison).
 """

@@ -161,7 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
 
     sp = sub.add_parser("simulate", help="simulate one element test (scene) to a CSV curve")
-    sp.add_argument("--scene", required=True, help="scene JSON (DESIGN.md section 7)")
+    sp.add_argument("--scene", required=True, help="scene JSON (keys: docs/inputs.md)")
     sp.add_argument("--params", required=True, help="parameter JSON, canonical names, SI")
     sp.add_argument("--out", required=True, help="output CSV")
     sp.add_argument("--model", default="seed", choices=list(VARIANTS))

@@ -22,20 +22,17 @@ import pandas as pd
 import models
 from models.params import ParamError, has_cap, make_params
 from models.scenes import KINDS, Scene, check_initial_state, make_scene
+from pipeline.schema import SCENE
 
 
 class UserError(Exception):
     """A problem with the user's input; the CLI prints it as one line and exits non-zero."""
 
 
-SCENE_KEYS = {
-    "kind": str, "p0_kpa": float, "e0": float, "rho_s": float, "axial_rate": float,
-    "eps_a_max": float, "n": int, "direction": str, "Tg": str, "Tg0": float,
-    "P_ampl_kpa": float, "q_ampl_kpa": float, "frequency": float, "phase_deg": float,
-    "cycles": float, "terms": dict, "name": str, "description": str,
-}
+_TYPES = {"number": float, "integer": int, "string": str, "table": dict, "boolean": bool}
+SCENE_KEYS = {k.name: _TYPES[k.type] for k in SCENE}  # docs/inputs.md, "Scene files"
 TERMS_KEYS = {"Tg": str, "P_T": bool, "viscous": bool}
-REQUIRED_SCENE_KEYS = ("kind", "p0_kpa", "e0")
+REQUIRED_SCENE_KEYS = tuple(k.name for k in SCENE if k.required)
 
 
 def read_text(path: str | Path) -> str:
@@ -76,7 +73,7 @@ def _typed(path: Path, key: str, value: Any, typ: type) -> Any:
 def scene_from_dict(
     data: dict[str, Any], source: str | Path = "scene", model: str = "seed", cap: bool = False
 ) -> Scene:
-    """Build a `Scene` from the DESIGN.md section 7 keys (soil-mechanics units and signs)."""
+    """Build a `Scene` from the scene keys of docs/inputs.md (soil-mechanics units and signs)."""
     path = Path(source)
     unknown = sorted(set(data) - set(SCENE_KEYS))
     if unknown:

@@ -146,6 +146,35 @@ JOB: dict[str, tuple[Key, ...]] = {
     ),
 }
 
+# Scene files (JSON) of `gsh simulate` and `gsh synth`: one element test to simulate.
+SCENE: tuple[Key, ...] = (
+    Key("kind", "string", REQUIRED, "the element test", choices=KINDS),
+    Key("p0_kpa", "number", REQUIRED, "initial isotropic effective stress; cycles oscillate "
+        "about it", "kPa"),
+    Key("e0", "number", REQUIRED, "initial void ratio"),
+    Key("rho_s", "number", 2650.0, "grain density", "kg/m^3"),
+    Key("axial_rate", "number", 1e-5, "magnitude of the axial strain rate", "1/s"),
+    Key("eps_a_max", "number", 0.2, "final axial natural strain magnitude (monotonic tests)"),
+    Key("n", "integer", 201, "output points, evenly spaced in time from t = 0"),
+    Key("direction", "string", "compression", "triaxial compression or extension",
+        choices=("compression", "extension")),
+    Key("Tg", "string", None, "granular temperature: `stationary` (n9) or `dynamic` (its "
+        "rate equation); default per kind (`models.DEFAULT_TERMS`)",
+        choices=("stationary", "dynamic")),
+    Key("Tg0", "number", 0.0, "initial granular temperature (dynamic T_g)", "m^2/s^2"),
+    Key("P_ampl_kpa", "number", 0.0, "cycles: amplitude of P = p0 + P_ampl cos(2 pi f t)",
+        "kPa"),
+    Key("q_ampl_kpa", "number", 0.0, "cycles: amplitude of q = q_ampl cos(2 pi f t + phase)",
+        "kPa"),
+    Key("frequency", "number", 0.1, "cycles: frequency f", "Hz"),
+    Key("phase_deg", "number", 0.0, "cycles: phase of q against P", "deg"),
+    Key("cycles", "number", 1.0, "cycles: number of periods"),
+    Key("terms", "table", {}, "kept terms, overriding the kind's defaults: `Tg` (string), "
+        "`P_T`, `viscous` (true/false)"),
+    Key("name", "string", None, "free text"),
+    Key("description", "string", None, "free text"),
+)
+
 TEST_TABLE: tuple[Key, ...] = (  # the table of tests of `gsh job init`
     Key("name", "string", REQUIRED, "the test's name"),
     Key("file", "string", REQUIRED, "curve file, relative to the table"),
@@ -230,6 +259,10 @@ def render_markdown() -> str:
         lines += [f"| `{k.name}` | {k.unit} | {'yes' if k.required else 'no'} | {k.meaning} |"
                   for k in cols]
         lines.append("")
+    lines += ["## Scene files (JSON)", "",
+              "One element test for `gsh simulate --scene S.json --params P.json` and "
+              "`gsh synth`; parameters: a JSON object of canonical names (below), SI units, "
+              "omitted names at their defaults.", "", *_table(SCENE), ""]
     lines += [
         "## Job files (TOML)",
         "",

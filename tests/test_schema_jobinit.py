@@ -146,3 +146,17 @@ def test_curve_loader_uses_the_schema_columns(tmp_path):
         load_curve(f)
     assert "q_kpa" in schema.required_columns("drained_triaxial")
     assert "p_kpa" in schema.required_columns("undrained_triaxial")
+
+
+def test_scene_defaults_are_make_scene_defaults():
+    import inspect
+
+    from models.scenes import make_scene
+
+    sig = inspect.signature(make_scene).parameters
+    for k in schema.SCENE:
+        if k.name in sig and not k.required:
+            assert sig[k.name].default == k.default, k.name
+    for k in schema.JOB["tests"]:
+        if k.name in ("rho_s", "axial_rate", "direction"):
+            assert sig[k.name].default == k.default, k.name
