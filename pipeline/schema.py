@@ -169,7 +169,7 @@ SCENE: tuple[Key, ...] = (
     Key("frequency", "number", 0.1, "cycles: frequency f", "Hz"),
     Key("phase_deg", "number", 0.0, "cycles: phase of q against P", "deg"),
     Key("cycles", "number", 1.0, "cycles: number of periods"),
-    Key("terms", "table", {}, "kept terms, overriding the kind's defaults: `Tg` (string), "
+    Key("terms", "table", None, "kept terms, overriding the kind's defaults: `Tg` (string), "
         "`P_T`, `viscous` (true/false)"),
     Key("name", "string", None, "free text"),
     Key("description", "string", None, "free text"),
