@@ -220,7 +220,7 @@ def short_answer(rows: pd.DataFrame, cmp: pd.DataFrame) -> list[str]:
         r = rows[(rows.set == set_name) & (rows.model == best.model)].iloc[0]
         lines.append(
             f"{set_name}: LOO prefers <b>{best.model}</b> over {other.model} by "
-            f"{_fmt(other.elpd_diff, '.0f')} +- {_fmt(other.dse, '.0f')} (elpd); its median q "
+            f"{_fmt(abs(other.elpd_diff), '.0f')} +- {_fmt(other.dse, '.0f')} (elpd); its median q "
             f"RMSE is {_fmt(100 * r.stress_rel_rmse_fit_median, '.0f')} % of the peak "
             f"measured q on fitted tests and "
             f"{_fmt(100 * r.stress_rel_rmse_heldout_median, '.0f')} % on held-out ones"
@@ -234,8 +234,11 @@ def compact_table(rows: pd.DataFrame, cmp: pd.DataFrame) -> pd.DataFrame:
     out = []
     for r in rows.itertuples():
         c = cmp[(cmp.set == r.set) & (cmp.model == r.model)] if len(cmp) else cmp
-        rank = (f"{int(c['rank'].iloc[0]) + 1}" + ("" if c["rank"].iloc[0] == 0 else
-                f" (-{c.elpd_diff.iloc[0]:.0f} +- {c.dse.iloc[0]:.0f})")) if len(c) else "-"
+        rank = "-"
+        if len(c):
+            behind = abs(c.elpd_diff.iloc[0])
+            rank = f"{int(c['rank'].iloc[0]) + 1}" + (
+                "" if c["rank"].iloc[0] == 0 else f" (elpd -{behind:.0f} +- {c.dse.iloc[0]:.0f})")
         if str(r.verdict).startswith("failed"):
             out.append({"set": r.set, "model": r.model, "verdict": "no finite posterior"})
             continue
