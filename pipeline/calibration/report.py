@@ -297,7 +297,8 @@ def render_html(prob, summ, diag, fitted, figs, metrics) -> str:
         f"<td>{m.p0_kpa:g}</td><td>{m.e0:g}</td>"
         f"<td><code>{html.escape(shown_path(spec_of[m.test].file, job.path.parent))}</code></td>"
         f"<td>{m.stress_channel}</td><td>{_num(m.stress_rmse_kpa, '.3g')}</td>"
-        f"<td>{_num(100 * m.stress_rel_rmse, '.0f')} %</td>"
+        f"<td>{_num(100 * m.stress_rel_rmse, '.0f')}{' %' * bool(np.isfinite(m.stress_rel_rmse))}"
+        "</td>"
         f"<td>{_num(m.stress_coverage, '.2f')}</td><td>{m.failed_share:.0%}</td></tr>"
         for m in metrics.itertuples())
     img = "".join(f"<h3>{html.escape(k)}</h3><img src='data:image/png;base64,{v}' "
