@@ -183,6 +183,15 @@ map_steps = 20
     assert str(tmp_path) not in (out / "params_fitted.json").read_text()
     loo, _ = loo_table(out)
     assert loo.n_data_points == 2 * 11
+    # a run's report is redrawn from its posterior alone (after a change of report code)
+    from pipeline.calibration.report import redraw
+
+    before = pd.read_csv(out / "metrics.csv")
+    (out / "metrics.csv").unlink()
+    (out / "report.html").unlink()
+    redraw(build_problem(job), out)
+    assert (out / "report.html").stat().st_size > 10_000
+    pd.testing.assert_frame_equal(pd.read_csv(out / "metrics.csv"), before)
 
 
 @pytest.mark.slow

@@ -247,16 +247,32 @@ def prediction_figures(preds: list[dict], fitted: set[str]) -> dict[str, str]:
 
 
 def write_outputs(prob, samples, extra, folder: Path, sampling_s: float, key) -> None:
-
+    """The outputs of a finished run: `posterior.nc`, then its summaries and report."""
     dt = build_datatree(prob, samples, extra, key)
-    summ, diag, fitted = summarize(prob, dt, sampling_s)
     dt.to_netcdf(str(folder / "posterior.nc"))
+    write_summaries(prob, dt, folder, sampling_s)
+
+
+def redraw(prob, folder: Path) -> None:
+    """Rewrite the summaries, metrics and `report.html` of a complete run from its
+    `posterior.nc` (after a change of the report code; the draws are kept)."""
+    import arviz as az
+
+    dt = az.from_netcdf(str(folder / "posterior.nc"))
+    sampling_s = json.loads((folder / "diagnostics.json").read_text())["sampling_seconds"]
+    write_summaries(prob, dt, folder, sampling_s)
+
+
+def write_summaries(prob, dt, folder: Path, sampling_s: float) -> None:
+    """`summary.csv`, `params_fitted.json`, `diagnostics.json`, `metrics.csv` and
+    `report.html` of a run's DataTree."""
+    from pipeline.calibration.predict import metrics_frame, predictive
+
+    summ, diag, fitted = summarize(prob, dt, sampling_s)
     table = summ.loc[list(prob.spec.free)]
     atomic_write(folder / "summary.csv", lambda tmp: table.to_csv(tmp, index_label="parameter"))
     write_json(folder / "params_fitted.json", fitted)
     write_json(folder / "diagnostics.json", diag)
-    from pipeline.calibration.predict import metrics_frame, predictive
-
     preds = predictive(prob, dt.posterior, [*prob.job.tests, *prob.job.holdout])
     fitted_names = {t.name for t in prob.job.tests}
     metrics = metrics_frame(preds, fitted_names)

@@ -126,6 +126,11 @@ def report_job(name: str, run_dir: Path, dest: Path, redraw: bool = True) -> dic
     # (metrics of an earlier layout are recomputed)
     if not redraw and current:
         return _job_row(name, job, run_dir, pd.read_csv(dest / "metrics.csv"))
+    if not (run_dir / "metrics.csv").is_file():  # a run of an earlier version: redraw it
+        from pipeline.calibration.infer import build_problem
+        from pipeline.calibration.report import redraw
+
+        redraw(build_problem(job), run_dir)
     for f in ("report.html", "summary.csv", "params_fitted.json", "diagnostics.json"):
         shutil.copy2(run_dir / f, dest / f)
     import arviz as az
