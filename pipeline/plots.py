@@ -191,7 +191,7 @@ def _legs(x: np.ndarray) -> list[slice]:
     return [slice(a, b + 1) for a, b in itertools.pairwise(edges)]
 
 
-def _series(pr: dict, name: str, kind: str) -> dict:
+def _series(pr: dict, name: str) -> dict:
     """Data, median, bands and draws of one axis quantity of a prediction."""
     if name == "eps_a":
         return {"data": pr["eps_a"], "grid": True}
@@ -207,7 +207,7 @@ def _series(pr: dict, name: str, kind: str) -> dict:
 def _panel(ax, pr: dict, xname: str, yname: str, show_legend: bool) -> None:
     xl, xs = AXES[xname]
     yl, ys = AXES[yname]
-    X, Y = _series(pr, xname, pr["kind"]), _series(pr, yname, pr["kind"])
+    X, Y = _series(pr, xname), _series(pr, yname)
     if X["data"] is not None and Y["data"] is not None:
         ax.plot(xs * X["data"], ys * Y["data"], ".", ms=2.5, color="k", label="data", zorder=3)
     if X.get("grid") and "median" in Y:

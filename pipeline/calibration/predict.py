@@ -111,7 +111,8 @@ def aggregate(metrics: pd.DataFrame) -> dict:
         out[f"tests_failed_{tag}"] = int((m.failed_share >= 1.0).sum()) if n else 0
         out[f"tests_{tag}"] = n
     held = metrics[metrics.role == "held out"]
-    out["eps_v_coverage_heldout"] = (float(held.eps_v_coverage.fillna(0.0).where(
-        held.kind == "drained_triaxial").mean()) if len(held) else np.nan)
+    drained = held[held.kind == "drained_triaxial"]
+    out["eps_v_coverage_heldout"] = float(drained.eps_v_coverage.mean()) if len(drained) \
+        else np.nan
     out["heldout_failed_share"] = float(held.failed_share.mean()) if len(held) else np.nan
     return out
