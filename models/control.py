@@ -55,6 +55,63 @@ def granular_temperature(v: Array, T_g_state: ArrayLike | None, p: Params) -> Ar
     return transport.Tg_stationary(v, p) if T_g_state is None else jnp.asarray(T_g_state)
 
 
+def solve_mixed(
+    t: ArrayLike,
+    scene: Scene,
+    law,
+    newton_iters: int = 4,
+    guess: Array | None = None,
+    affine: bool = False,
+) -> tuple[Array, Array]:
+    """The velocity gradient `(v_r, v_a)` that satisfies the scene's control, for any law.
+
+    `law(v2, linear)` returns the (radial, axial) stress and its rate for the rates `v2`
+    (the stress may depend on them: GSH's `P_T` at the stationary `T_g`); `linear=True`
+    asks for the law's linear part (GSH: the elastic response, `T_g = 0`; hypoplasticity:
+    without the `|D|` term), whose root starts the Newton iteration. An `affine` law (GSH
+    with `T_g` a state) is solved by one step. `guess` (e.g. the previous step's
+    solution) replaces the linear starting point; a warm start then takes
+    `newton_iters - 1` (at least 2).
+    Returns `(v2, step)`: `step` is the size of the last Newton correction relative to
+    `|v|`, the convergence measure (0 up to round-off for an affine condition).
+    """
+    v_known = scene.prescribed_rate(t)
+    unknown = jnp.array(scene.unknown)
+    target, target_rate = scene.program.target_and_rate(t)
+
+    def residual(v2: Array, linear: bool) -> Array:
+        sig, dsig = law(v2, linear)
+        ctrl = dsig - target_rate - (target - sig) / scene.drift_time
+        return jnp.where(unknown, ctrl, v2 - v_known)
+
+    def step(v2: Array, linear: bool) -> Array:
+        # J carries no gradient: at convergence (r = 0) the step's derivative is then
+        # exactly the implicit-function one, -J^{-1} dr/dtheta, and the reverse pass does
+        # not differentiate the Jacobian (second derivatives of the stiffness)
+        r, J = _value_and_jacobian(lambda x: residual(x, linear), v2)
+        return v2 - solve2(jax.lax.stop_gradient(J), r)
+
+    v2 = jnp.where(unknown, 0.0, v_known)
+    if affine:
+        v_prev = jax.lax.stop_gradient(step(v2, False))
+        v_new = step(v_prev, False)
+    else:
+        if guess is None:
+            v2 = jax.lax.stop_gradient(step(v2, True))  # the linear law's solution
+        else:
+            v2 = jax.lax.stop_gradient(jnp.where(unknown, guess, v_known))
+        iters = newton_iters if guess is None else max(2, newton_iters - 1)
+        if iters == 2:
+            v2 = jax.lax.stop_gradient(step(v2, False))
+        else:  # a loop, not unrolled: the step appears once in the program
+            v2 = jax.lax.stop_gradient(
+                jax.lax.fori_loop(0, iters - 1, lambda _, x: step(x, False), v2))
+        v_prev = v2
+        v_new = step(v2, False)
+    scale = jnp.max(jnp.abs(v_new)) + 1e-300
+    return v_new, jnp.max(jnp.abs(v_new - v_prev)) / scale
+
+
 def solve_velocity(
     t: ArrayLike,
     u: Array,
@@ -65,60 +122,30 @@ def solve_velocity(
     newton_iters: int = 4,
     guess: Array | None = None,
 ) -> tuple[Array, Array, Array]:
-    """The velocity gradient `(v_r, v_a)` that satisfies the scene's control.
+    """GSH's control: `solve_mixed` with the rate of `sigma^s(u, rho)` (module docstring).
 
-    `guess` (e.g. the previous step's solution) replaces the elastic starting point; a
-    warm start then takes `newton_iters - 1` (at least 2).
-    Returns `(v2, T_g, step)`: `step` is the size of the last Newton correction relative to
-    `|v|`, the convergence measure (0 up to round-off for an affine condition).
+    Returns `(v2, T_g, step)`.
     """
     terms = scene.terms
-    v_known = scene.prescribed_rate(t)
     if not any(scene.unknown):
-        v2 = v_known
+        v2 = scene.prescribed_rate(t)
         return v2, granular_temperature(expand(v2), T_g_state, p), jnp.zeros(())
-    unknown = jnp.array(scene.unknown)
-    target, target_rate = scene.program.target_and_rate(t)
     a = rates.effective_a(p, terms)
     sig_e = elastic_stress_part(u, rho, p, terms)
     J_u, J_rho = jax.jacfwd(elastic_stress_part, argnums=(0, 1))(u, rho, p, terms)
 
-    def residual(v2: Array, T_g_fixed: ArrayLike | None) -> Array:
+    def law(v2: Array, linear: bool) -> tuple[Array, Array]:
         v = expand(v2)
-        T_g = granular_temperature(v, T_g_state, p) if T_g_fixed is None else T_g_fixed
+        linear = linear and T_g_state is None
+        T_g = jnp.asarray(0.0) if linear else granular_temperature(v, T_g_state, p)
         du = rates.elastic_strain_rate(u, v, T_g, p, terms)
         drho = rates.density_rate(rho, v)
         sig, dsig = sig_e, J_u @ du + J_rho * drho
         if terms.P_T:
             P_T, dPT_drho = jax.value_and_grad(energy.P_T, argnums=1)(T_g, rho, p, a)
             sig, dsig = sig + P_T, dsig + dPT_drho * drho
-        ctrl = reduce(dsig) - target_rate - (target - reduce(sig)) / scene.drift_time
-        return jnp.where(unknown, ctrl, v2 - v_known)
+        return reduce(sig), reduce(dsig)
 
-    def step(v2: Array, T_g_fixed: ArrayLike | None) -> Array:
-        # J carries no gradient: at convergence (r = 0) the step's derivative is then
-        # exactly the implicit-function one, -J^{-1} dr/dtheta, and the reverse pass does
-        # not differentiate the Jacobian (second derivatives of the stiffness)
-        r, J = _value_and_jacobian(lambda x: residual(x, T_g_fixed), v2)
-        return v2 - solve2(jax.lax.stop_gradient(J), r)
-
-    v2 = jnp.where(unknown, 0.0, v_known)
-    if T_g_state is not None:
-        v_prev = jax.lax.stop_gradient(step(v2, None))
-        v_new = step(v_prev, None)
-    else:
-        if guess is None:
-            v2 = jax.lax.stop_gradient(step(v2, jnp.asarray(0.0)))  # elastic guess
-        else:
-            v2 = jax.lax.stop_gradient(jnp.where(unknown, guess, v_known))
-        iters = newton_iters if guess is None else max(2, newton_iters - 1)
-        if iters == 2:
-            v2 = jax.lax.stop_gradient(step(v2, None))
-        else:  # a loop, not unrolled: the step appears once in the program
-            v2 = jax.lax.stop_gradient(
-                jax.lax.fori_loop(0, iters - 1, lambda _, x: step(x, None), v2))
-        v_prev = v2
-        v_new = step(v2, None)
-    scale = jnp.max(jnp.abs(v_new)) + 1e-300
-    rel_step = jnp.max(jnp.abs(v_new - v_prev)) / scale
-    return v_new, granular_temperature(expand(v_new), T_g_state, p), rel_step
+    v2, rel_step = solve_mixed(t, scene, law, newton_iters, guess,
+                               affine=T_g_state is not None)
+    return v2, granular_temperature(expand(v2), T_g_state, p), rel_step

@@ -20,8 +20,8 @@ import jax.numpy as jnp
 import optimistix
 from jax import Array
 
-from . import energy, rates
-from .control import solve_velocity
+from . import energy, hypoplastic, rates
+from .control import solve_mixed, solve_velocity
 from .params import Params
 from .scenes import Scene, expand, reduce
 from .status import Status
@@ -201,9 +201,65 @@ def _observe(y, control, p: Params, scene: Scene):
     return out, flags
 
 
+def _initial(p, scene: Scene) -> tuple[Array, Array]:
+    """Initial state and the scale of each component (so that `rtol` is meaningful for
+    each): GSH's strains by `Delta0` (elastic) and by the largest total strain, `T_g` by
+    its stationary value at the loading rate; hypoplasticity's stresses by `p0`."""
+    vmag = jnp.max(jnp.abs(scene.v_prescribed)) + scene.program.omega * 1e-3
+    eps_scale = jnp.maximum(vmag * scene.t_end, 1e-3)
+    if scene.terms.hypoplastic:
+        y0 = jnp.stack([scene.p0, scene.p0, scene.e0, 0.0, 0.0]).astype(jnp.float64)
+        scale = jnp.stack([scene.p0, scene.p0, 1.0 + scene.e0, eps_scale, eps_scale])
+        return y0, jax.lax.stop_gradient(scale)
+    dyn = scene.terms.dynamic
+    D0 = initial_Delta(p, scene)
+    y0 = [-D0 / 3.0, -D0 / 3.0, scene.rho0, 0.0, 0.0] + ([scene.Tg0] if dyn else [])
+    y0 = jnp.stack([jnp.asarray(x, jnp.float64) for x in y0])
+    scale = [D0, D0, scene.rho0, eps_scale, eps_scale]
+    if dyn:
+        scale.append(jnp.maximum(Tg_stationary(jnp.array([0.0, 0.0, vmag]), p), 1e-30))
+    return y0, jax.lax.stop_gradient(jnp.stack(scale))
+
+
+def _hypo_rates(t, y, hp, scene: Scene, solver: SolverConfig, guess=None):
+    """Hypoplasticity's state `(sigma_r, sigma_a, e, eps_r, eps_a)`: rates and control."""
+    sigma, e = expand(y[0:2]), y[2]
+
+    def law(v2: Array, linear: bool) -> tuple[Array, Array]:
+        return y[0:2], reduce(hypoplastic.stress_rate(sigma, e, expand(v2), hp, linear))
+
+    if any(scene.unknown):
+        v2, rel_step = solve_mixed(t, scene, law, solver.newton_iters, guess)
+    else:
+        v2, rel_step = scene.prescribed_rate(t), jnp.zeros(())
+    v = expand(v2)
+    dy = jnp.concatenate([reduce(hypoplastic.stress_rate(sigma, e, v, hp)),
+                          hypoplastic.void_ratio_rate(e, v)[None], v2])
+    return dy, (v2, jnp.zeros(()), rel_step)
+
+
+def _hypo_observe(y, control, hp, scene: Scene):
+    """Outputs and failure flags of a hypoplastic state (GSH's `T_g`, `Delta`, `u_s`,
+    `min_eig` are 0: the model has none)."""
+    _, _, rel_step = control
+    s_r, s_a, e = y[0], y[1], y[2]
+    p_mean = (s_a + 2.0 * s_r) / 3.0
+    _, _, e_d = hypoplastic.limit_void_ratios(p_mean, hp)
+    zero = jnp.zeros(())
+    out = dict(eps_a=-y[4], eps_v=jnp.log((1.0 + scene.e0) / (1.0 + e)), q=s_a - s_r, p=p_mean,
+               e=e, T_g=zero, Delta=zero, u_s=zero, min_eig=zero)
+    finite = jnp.all(jnp.isfinite(y)) & jnp.all(jnp.stack([jnp.isfinite(x) for x in out.values()]))
+    # tension, or a void ratio below the densest e_d(p) where f_d is undefined
+    contact = (s_r > 0) & (s_a > 0)
+    packed = e <= e_d
+    flags = jnp.stack([packed, ~finite, ~contact, jnp.asarray(False), rel_step > 1e-6])
+    return out, flags
+
+
 CLOSE_PACKING_TOL = 1e-10
-_FLAG_STATUS = jnp.array([Status.CLOSE_PACKING, Status.NONFINITE, Status.LOST_CONTACT,
-                          Status.YIELD, Status.CONTROL])
+_FLAG_STATUS = (Status.CLOSE_PACKING, Status.NONFINITE, Status.LOST_CONTACT, Status.YIELD,
+                Status.CONTROL)
+_HYPO_FLAG_STATUS = (Status.DENSEST, *_FLAG_STATUS[1:])
 
 
 def _rk4_scan(field, z0: Array, ts: Array, substeps: int):
@@ -255,8 +311,11 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int):
 
 
 @partial(jax.jit, static_argnums=2)
-def simulate(p: Params, scene: Scene, solver: SolverConfig | None = None) -> Result:
-    """Integrate the uniform GSH equations along the scene's program.
+def simulate(p: Params | hypoplastic.HypoParams, scene: Scene,
+             solver: SolverConfig | None = None) -> Result:
+    """Integrate the scene's model along its program: the uniform GSH equations (`p` a
+    `Params`), or hypoplasticity (`scene.terms.model == "hypoplastic"`, `p` a
+    `HypoParams`); one driver, the law's state and rates chosen by the scene.
 
     Compiled once per scene structure (kind, `n`, terms) and solver; scene numbers (`p0`,
     `e0`, rates) and parameters are traced, so `jax.vmap` over `p` (or scene arrays) and
@@ -265,18 +324,11 @@ def simulate(p: Params, scene: Scene, solver: SolverConfig | None = None) -> Res
     """
     solver = default_solver(scene) if solver is None else solver
     check_solver(scene, solver)
-    dyn = scene.terms.dynamic
-    D0 = initial_Delta(p, scene)
-    y0 = [-D0 / 3.0, -D0 / 3.0, scene.rho0, 0.0, 0.0] + ([scene.Tg0] if dyn else [])
-    y0 = jnp.stack([jnp.asarray(x, jnp.float64) for x in y0])
-    # scales: strains by Delta0 (elastic) and by the largest total strain, T_g by its
-    # stationary value at the loading rate, so that rtol is meaningful for each component
-    vmag = jnp.max(jnp.abs(scene.v_prescribed)) + scene.program.omega * 1e-3
-    eps_scale = jnp.maximum(vmag * scene.t_end, 1e-3)
-    scale = [D0, D0, scene.rho0, eps_scale, eps_scale]
-    if dyn:
-        scale.append(jnp.maximum(Tg_stationary(jnp.array([0.0, 0.0, vmag]), p), 1e-30))
-    scale = jax.lax.stop_gradient(jnp.stack(scale))
+    if scene.terms.hypoplastic != isinstance(p, hypoplastic.HypoParams):
+        raise ValueError(f"model '{scene.terms.model}' does not take {type(p).__name__}")
+    y0, scale = _initial(p, scene)
+    rates_fn, observe_fn = (_hypo_rates, _hypo_observe) if scene.terms.hypoplastic else (
+        _rates, _observe)
     ts = scene.times
     n = scene.n
 
@@ -286,7 +338,7 @@ def simulate(p: Params, scene: Scene, solver: SolverConfig | None = None) -> Res
         scene = eqx.tree_at(lambda s: s.drift_time, scene, jnp.maximum(scene.drift_time, h))
 
         def field(t, z, guess):
-            dy, aux = _rates(t, z * scale, p, scene, solver, guess)
+            dy, aux = rates_fn(t, z * scale, p, scene, solver, guess)
             return dy / scale, aux
 
         zs, control = _rk4_scan(field, y0 / scale, ts, solver.substeps)
@@ -295,7 +347,7 @@ def simulate(p: Params, scene: Scene, solver: SolverConfig | None = None) -> Res
         solver_status = jnp.asarray(Status.SOLVER)
     else:
         def vf(t, z, args):
-            return _rates(t, z * scale, p, scene, solver)[0] / scale
+            return rates_fn(t, z * scale, p, scene, solver)[0] / scale
 
         method = diffrax.Kvaerno5() if solver.implicit else diffrax.Tsit5()
         if solver.fixed:
@@ -318,15 +370,16 @@ def simulate(p: Params, scene: Scene, solver: SolverConfig | None = None) -> Res
             max_steps=max_steps, throw=False,
         )
         ys = sol.ys * scale
-        control = jax.vmap(lambda t, y: _rates(t, y, p, scene, solver)[1])(ts, ys)
+        control = jax.vmap(lambda t, y: rates_fn(t, y, p, scene, solver)[1])(ts, ys)
         ok = sol.result == diffrax.RESULTS.successful
         max_steps_hit = sol.result == diffrax.RESULTS.max_steps_reached
         solver_status = jnp.where(max_steps_hit, Status.MAX_STEPS, Status.SOLVER)
 
-    out, flags = jax.vmap(lambda y, c: _observe(y, c, p, scene))(ys, control)
+    out, flags = jax.vmap(lambda y, c: observe_fn(y, c, p, scene))(ys, control)
     any_flag = jnp.any(flags, axis=1)
     first = jnp.where(jnp.any(any_flag), jnp.argmax(any_flag), n)
-    flag_status = _FLAG_STATUS[jnp.argmax(flags[jnp.minimum(first, n - 1)])]
+    table = jnp.array(_HYPO_FLAG_STATUS if scene.terms.hypoplastic else _FLAG_STATUS)
+    flag_status = table[jnp.argmax(flags[jnp.minimum(first, n - 1)])]
     status = jnp.where(first < n, flag_status, jnp.where(ok, Status.OK, solver_status))
     # a solver failure with no flagged point cannot be localised: the whole curve is invalid
     first = jnp.where(ok | (first < n), first, 0)

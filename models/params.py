@@ -135,21 +135,21 @@ def has_cap(values: Mapping[str, float]) -> bool:
     return all(values.get(k) is not None for k in CAP_NAMES)
 
 
-def make_params(values: Mapping[str, float] | None = None) -> Params:
-    """Build `Params` from canonical names; omitted names take the registry defaults.
+def checked_values(values: Mapping[str, float] | None,
+                   registry: Mapping[str, ParamSpec]) -> dict[str, float]:
+    """`values` merged over `registry`'s defaults and checked against its bounds.
 
     Raises `ParamError` (outside `jit`) for an unknown key or a value outside its bounds.
-    Cap parameters that are not all given are set to 0 and `C = 1` is used.
+    A name without a value and without a default (GSH's cap) is left out.
     """
     values = dict(values or {})
-    unknown = sorted(set(values) - set(REGISTRY))
+    unknown = sorted(set(values) - set(registry))
     if unknown:
-        raise ParamError(f"unknown parameter '{unknown[0]}' (known: {', '.join(REGISTRY)})")
+        raise ParamError(f"unknown parameter '{unknown[0]}' (known: {', '.join(registry)})")
     merged: dict[str, float] = {}
-    for name, spec in REGISTRY.items():
+    for name, spec in registry.items():
         v = values.get(name, spec.default)
-        if v is None:  # an omitted cap parameter: C = 1, the value is never used
-            merged[name] = 1.0 if name == "Delta1" else 0.0
+        if v is None:
             continue
         try:
             v = float(v)
@@ -166,6 +166,20 @@ def make_params(values: Mapping[str, float] | None = None) -> Params:
                 f"{')' if spec.upper_open else ']'} [{spec.unit}]"
             )
         merged[name] = v
+    return merged
+
+
+def make_params(values: Mapping[str, float] | None = None) -> Params:
+    """Build `Params` from canonical names; omitted names take the registry defaults.
+
+    Raises `ParamError` (outside `jit`) for an unknown key or a value outside its bounds.
+    Cap parameters that are not all given are set to 0 and `C = 1` is used.
+    """
+    values = dict(values or {})
+    merged = checked_values(values, REGISTRY)
+    for name in CAP_NAMES:  # an omitted cap parameter: C = 1, the value is never used
+        merged.setdefault(name, 1.0 if name == "Delta1" else 0.0)
+    merged = {name: merged[name] for name in REGISTRY}
     if merged["rho_lp"] >= merged["rho_cp"]:
         raise ParamError(
             f"parameter 'rho_lp' = {merged['rho_lp']} must be below rho_cp = {merged['rho_cp']}"

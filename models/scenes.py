@@ -193,6 +193,8 @@ def make_scene(
         terms = DEFAULT_TERMS[kind]
     if model is not None:
         terms = replace(terms, model=model)
+    if terms.hypoplastic:  # a rate law of the stress: GSH's T_g, P_T, viscous terms do not exist
+        terms = Terms(Tg="stationary", cap=False, P_T=False, viscous=False, model=terms.model)
     if n < 2:
         raise ValueError(f"n must be at least 2, got {n}")
     for name, val in (("p0_kpa", p0_kpa), ("e0", e0), ("rho_s", rho_s)):

@@ -16,6 +16,7 @@ class Status(IntEnum):
     LOST_CONTACT = 5  # Delta <= 0 or density outside (rho*_lp, rho_cp): grains out of contact
     SOLVER = 6  # any other solver failure
     CLOSE_PACKING = 7  # density at rho_cp to 1e-10: the seed energy diverges there (den4)
+    DENSEST = 8  # hypoplasticity: void ratio at the densest e_d(p), f_d undefined below
 
     @property
     def message(self) -> str:
@@ -29,4 +30,6 @@ class Status(IntEnum):
             Status.SOLVER: "solver failure",
             Status.CLOSE_PACKING: "density reached random close packing rho_cp, where the "
                                   "elastic energy diverges",
+            Status.DENSEST: "void ratio reached the densest e_d(p) of Bauer's law "
+                            "(hypoplasticity's density factor is undefined below it)",
         }[self]

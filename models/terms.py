@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from .variants import VARIANTS
+from .families import HYPOPLASTIC, MODELS
 
 
 @dataclass(frozen=True)
@@ -32,8 +32,8 @@ class Terms:
     def __post_init__(self) -> None:
         if self.Tg not in ("dynamic", "stationary"):
             raise ValueError(f"Tg must be 'dynamic' or 'stationary', got {self.Tg!r}")
-        if self.model not in VARIANTS:
-            raise ValueError(f"unknown model '{self.model}' (choose from {', '.join(VARIANTS)})")
+        if self.model not in MODELS:
+            raise ValueError(f"unknown model '{self.model}' (choose from {', '.join(MODELS)})")
 
     @property
     def dynamic(self) -> bool:
@@ -43,8 +43,14 @@ class Terms:
         """Every term kept (the reference of the reduction benchmarks); the cap stays as given."""
         return replace(self, Tg="dynamic", P_T=True, viscous=True)
 
+    @property
+    def hypoplastic(self) -> bool:
+        return self.model == HYPOPLASTIC
+
     def label(self) -> str:
         """Short text naming the kept terms, e.g. `Tg=stationary,C=1,P_T,viscous`."""
+        if self.hypoplastic:
+            return "rate law, no GSH terms"
         parts = [f"Tg={self.Tg}", "C" if self.cap else "C=1"]
         parts.append("P_T" if self.P_T else "a=0")
         parts.append("viscous" if self.viscous else "no-viscous")

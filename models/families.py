@@ -1,0 +1,46 @@
+"""Model families: which parameters a model name has, and how its parameter set is built.
+
+A model is named once, in a job or on the command line: a GSH variant (`seed`, `alpha1`,
+`models.variants`) or `hypoplastic` (`models.hypoplastic`). Everything that depends on
+the family (parameter registry, container, the state the driver integrates) is looked
+up here from that name, so the CLI, jobs, inference and reports list the same choices.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from . import hypoplastic
+from .params import REGISTRY as GSH_REGISTRY
+from .params import ParamSpec, make_params
+from .variants import VARIANTS
+
+HYPOPLASTIC = "hypoplastic"
+MODELS: tuple[str, ...] = (*VARIANTS, HYPOPLASTIC)
+
+
+def check_model(model: str) -> str:
+    """`model` if it is known; `ValueError` naming the choices otherwise."""
+    if model not in MODELS:
+        raise ValueError(f"unknown model '{model}' (choose from {', '.join(MODELS)})")
+    return model
+
+
+def is_hypoplastic(model: str) -> bool:
+    return check_model(model) == HYPOPLASTIC
+
+
+def registry(model: str) -> dict[str, ParamSpec]:
+    """The parameter registry of `model`'s family."""
+    return hypoplastic.REGISTRY if is_hypoplastic(model) else GSH_REGISTRY
+
+
+def make(model: str, values: Mapping[str, float] | None = None):
+    """The parameter container of `model` (`Params` or `HypoParams`) from canonical names,
+    defaults for the rest; `ParamError` names a bad value."""
+    return hypoplastic.make_hypo_params(values) if is_hypoplastic(model) else make_params(values)
+
+
+def field_of(model: str, key: str) -> str:
+    """Canonical key -> the container's field name (GSH's `lambda` is `lambda_`)."""
+    return key if is_hypoplastic(model) else ("lambda_" if key == "lambda" else key)
