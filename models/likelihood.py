@@ -12,6 +12,8 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `gamma1` with `eta1` free | `log(gamma1/eta1)` (so `Lambda` moves with `lambda` alone) |
 | `B0` with `alpha` free | `log K`, `K = B0 (1-alpha)^(5/2)` |
 | `alpha1` | `alpha1` itself |
+| hypoplastic `e_d0`, `e_i0` with `e_c0` free | `logit(e_d0/e_c0)`, `log(e_i0/e_c0 - 1)` |
+| other hypoplastic ones (`phi_c`, `h_s`, `n`, ...) | `log x` |
 
 `K` is the only combination of `B0` and `alpha` that element tests see: `w1` is
 homogeneous of degree 5/2 in `u`, so scaling `1-alpha` by `c` and `B0` by `c^(-5/2)`
@@ -38,16 +40,21 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
+from .families import is_hypoplastic, registry
 from .integrate import SolverConfig, default_solver, simulate
-from .params import REGISTRY, Params, field_of
+from .params import Params, field_of
 from .scenes import Scene
 from .status import Status
 
 RATIO_OF = {"lambda1": "lambda", "zeta1": "eta1", "gamma1": "eta1"}
 
 
-def coordinate(name: str, free: Sequence[str]) -> str:
-    """How the parameter `name` is sampled, given the other free names."""
+def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:
+    """How the parameter `name` of `model` is sampled, given the other free names."""
+    if is_hypoplastic(model):
+        if name in ("e_d0", "e_i0") and "e_c0" in free:
+            return "fraction:e_c0" if name == "e_d0" else "excess:e_c0"
+        return "log"
     if name == "alpha":
         return "logit1m"
     if name == "alpha1":
@@ -59,9 +66,15 @@ def coordinate(name: str, free: Sequence[str]) -> str:
     return "log"
 
 
-def to_coordinate(name: str, value: float, free: Sequence[str], values: dict) -> float:
+def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
+                  model: str = "seed") -> float:
     """Canonical value -> sampling coordinate (for prior locations and initial points)."""
-    c = coordinate(name, free)
+    c = coordinate(name, free, model)
+    if c.startswith("fraction:"):
+        x = value / values[c.split(":")[1]]
+        return float(np.log(x / (1 - x)))
+    if c.startswith("excess:"):
+        return float(np.log(value / values[c.split(":")[1]] - 1))
     if c == "logit1m":
         return float(np.log((1 - value) / value))
     if c == "identity":
@@ -92,11 +105,12 @@ class ModelSpec:
     sigma_q_kpa: float = 10.0  # half-normal scale of the q noise
     sigma_v: float = 0.005  # half-normal scale of the eps_v noise
     solver: tuple[tuple[str, object], ...] = ()  # overrides of each scene's default solver
+    model: str = "seed"  # a GSH variant or "hypoplastic" (models.families)
 
     def __post_init__(self) -> None:
         for name in self.free:
-            if name not in REGISTRY:
-                raise ValueError(f"unknown free parameter '{name}'")
+            if name not in registry(self.model):
+                raise ValueError(f"unknown free parameter '{name}' of model '{self.model}'")
         if self.noise not in ("gaussian", "student"):
             raise ValueError(f"noise must be 'gaussian' or 'student', got {self.noise!r}")
 
@@ -111,21 +125,27 @@ def solver_for(spec: ModelSpec, scene: Scene) -> SolverConfig:
 
 
 def default_priors(free: Sequence[str], values: dict[str, float],
-                   scales: dict[str, float] | None = None) -> dict[str, Prior]:
+                   scales: dict[str, float] | None = None,
+                   model: str = "seed") -> dict[str, Prior]:
     """Priors centred at `values` (canonical names) with scale 1 unless given."""
     scales = scales or {}
-    return {n: Prior(to_coordinate(n, values[n], free, values), float(scales.get(n, 1.0)))
-            for n in free}
+    return {n: Prior(to_coordinate(n, values[n], free, values, model),
+                     float(scales.get(n, 1.0))) for n in free}
 
 
 def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[str, jax.Array]:
     """Sampling coordinates -> canonical values (ratios resolved after their reference)."""
     out: dict[str, jax.Array] = {}
-    dependent = lambda n: coordinate(n, spec.free).startswith(("ratio", "K"))  # noqa: E731
+    dependent = lambda n: coordinate(n, spec.free, spec.model).startswith(  # noqa: E731
+        ("ratio", "K", "fraction", "excess"))
     for name in sorted(spec.free, key=dependent):
-        c = coordinate(name, spec.free)
+        c = coordinate(name, spec.free, spec.model)
         x = z[name]
-        if c == "logit1m":
+        if c.startswith("fraction:"):
+            out[name] = out[c.split(":")[1]] * jax.nn.sigmoid(x)
+        elif c.startswith("excess:"):
+            out[name] = out[c.split(":")[1]] * (1.0 + jnp.exp(x))
+        elif c == "logit1m":
             out[name] = 1.0 - jax.nn.sigmoid(x)
         elif c == "identity":
             out[name] = x
@@ -223,6 +243,9 @@ def gsh_model(
     for n, v in values.items():
         numpyro.deterministic(n, v)
     p = with_values(base, values)
+    if is_hypoplastic(spec.model):  # Bauer's law needs e_d0 < e_c0 < e_i0
+        ordered = (p.e_d0 < p.e_c0) & (p.e_c0 < p.e_i0)
+        numpyro.factor("bauer_order", jnp.where(ordered, 0.0, -jnp.inf))
     sigma = {c: numpyro.sample(CHANNELS[c].sigma, dist.HalfNormal(_sigma_prior(spec, c)))
              for c in channels_of(groups)}
     n_failed = jnp.zeros((), jnp.int32)

@@ -261,8 +261,14 @@ def check_initial_state(p, scene: Scene) -> None:
     """Refuse (outside `jit`) an initial density outside `(rho_lp, rho_cp)`, naming `e0`.
 
     Below `rho_lp` the seed's elastic energy is not convex in the density (no elastic
-    solution, den4); at `rho_cp` it diverges.
+    solution, den4); at `rho_cp` it diverges. A hypoplastic scene needs `e0` inside
+    `(e_d, e_i)` of Bauer's law at `p0` instead.
     """
+    if scene.terms.hypoplastic:
+        from .hypoplastic import check_initial_state as check_bounds
+
+        check_bounds(p, float(scene.p0), float(scene.e0))
+        return
     rho0 = float(scene.rho0)
     lp, cp = float(p.rho_lp), float(p.rho_cp)
     if not (lp < rho0 < cp):

@@ -66,7 +66,7 @@ def cmd_simulate(args) -> int:
         at = f" at eps_a = {float(res.eps_a[k]):.4g}" if k < scene.n else ""
         raise UserError(f"simulation failed{at} (point {k} of {scene.n}): {status.message}"
                         + ("; --allow-partial writes the valid part" if k > 1 else ""))
-    df = result_frame(res, upto=k)
+    df = result_frame(res, upto=k, granular=not scene.terms.hypoplastic)
     write_csv(df, args.out)
     if args.plot:
         from pipeline.plots import plot_curves
@@ -144,7 +144,14 @@ def cmd_job_init(args) -> int:
 def cmd_literature(args) -> int:
     from pipeline.studies import literature
 
-    return literature.run(args.out, only=args.only, reuse=args.reuse, quick=args.quick)
+    return literature.run(args.out, only=args.only, reuse=args.reuse, quick=args.quick,
+                          merge=args.merge)
+
+
+def cmd_seed_figures(args) -> int:
+    from pipeline.studies import seed
+
+    return seed.run(args.out)
 
 
 def cmd_bench(args) -> int:
@@ -154,6 +161,7 @@ def cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from models.families import MODELS
     from models.variants import VARIANTS
 
     ap = argparse.ArgumentParser(prog="gsh", description=(
@@ -164,7 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--scene", required=True, help="scene JSON (keys: docs/inputs.md)")
     sp.add_argument("--params", required=True, help="parameter JSON, canonical names, SI")
     sp.add_argument("--out", required=True, help="output CSV")
-    sp.add_argument("--model", default="seed", choices=list(VARIANTS))
+    sp.add_argument("--model", default="seed", choices=list(MODELS),
+                    help="a GSH variant or 'hypoplastic' (default seed)")
     sp.add_argument("--full", action="store_true",
                     help="keep every term (dynamic T_g, P_T, viscous stress)")
     sp.add_argument("--plot", default=None, help="also write a PNG of the curves")
@@ -199,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(columns: docs/inputs.md)")
     jip.add_argument("tests", help="CSV table, one row per test: name, file, kind, p0_kpa, e0 "
                      "[, rho_s, axial_rate, strain, direction, holdout]; files relative to it")
-    jip.add_argument("--model", required=True, choices=list(VARIANTS))
+    jip.add_argument("--model", required=True, choices=list(MODELS))
     jip.add_argument("--out", required=True, help="the job file to write")
     jip.add_argument("--name", default=None, help="job name (default: from --out)")
     jip.add_argument("--e-min", type=float, default=None,
@@ -231,7 +240,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="reuse complete runs in runs/<job> (and their figures and metrics "
                     "where newer than the run) instead of sampling again")
     lp.add_argument("--quick", action="store_true", help="at most 100 warmup + 100 draws")
+    lp.add_argument("--merge", action="store_true",
+                    help="keep the other jobs' rows of the existing jobs.csv and "
+                    "comparison.csv in --out (e.g. add one model without rerunning the rest)")
     lp.set_defaults(func=cmd_literature)
+
+    fp = sub.add_parser("seed-figures", help="the seed's Fig 1 (response envelopes, GSH and "
+                        "hypoplasticity) and Fig 2 (stress cycles), with their data")
+    fp.add_argument("--out", default="reports/seed", help="folder (default reports/seed)")
+    fp.set_defaults(func=cmd_seed_figures)
 
     bp = sub.add_parser("bench", help="benchmarks (print measured figures)")
     bp.add_argument("which", choices=["forward", "infer", "stability", "accuracy", "sbc", "peers"],

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 import models
-from models.params import ParamError, has_cap, make_params
+from models.params import ParamError, has_cap
 from models.scenes import KINDS, Scene, check_initial_state, make_scene
 from pipeline.schema import SCENE
 
@@ -105,14 +105,18 @@ def scene_from_dict(
 
 
 def load_params(path: str | Path, model: str = "seed") -> tuple[models.Params, bool]:
-    """Parameters from a JSON file of canonical names; returns `(params, cap_used)`."""
+    """Parameters of `model` from a JSON file of canonical names; returns
+    `(params, cap_used)` (a hypoplastic set never uses GSH's cap)."""
+    from models import families
+
     data = read_json(path)
     if model == "seed" and data.get("alpha1", 0.0) not in (0, 0.0):
         raise UserError(f"{path}: key 'alpha1' is used only by the model 'alpha1' (--model alpha1)")
     try:
-        return make_params(data), has_cap(data)
+        params = families.make(model, data)
     except ParamError as exc:
-        raise UserError(f"{path}: {exc}") from None
+        raise UserError(f"{path}: {exc} (model '{model}')") from None
+    return params, (not families.is_hypoplastic(model)) and has_cap(data)
 
 
 def load_scene(path: str | Path, params: models.Params, model: str = "seed",
@@ -126,14 +130,17 @@ def load_scene(path: str | Path, params: models.Params, model: str = "seed",
     return scene
 
 
-def result_frame(res: models.Result, upto: int | None = None) -> pd.DataFrame:
-    """Curve table in file units: strains natural, compression positive, stresses in kPa."""
+def result_frame(res: models.Result, upto: int | None = None,
+                 granular: bool = True) -> pd.DataFrame:
+    """Curve table in file units: strains natural, compression positive, stresses in kPa;
+    `granular=False` leaves out `T_g` (hypoplasticity has none)."""
     k = res.t.shape[0] if upto is None else upto
     col = lambda x: np.asarray(x)[:k]  # noqa: E731
-    return pd.DataFrame({
+    df = pd.DataFrame({
         "eps_a": col(res.eps_a), "eps_v": col(res.eps_v), "q_kpa": col(res.q) / 1e3,
         "p_kpa": col(res.p) / 1e3, "e": col(res.e), "T_g": col(res.T_g), "t_s": col(res.t),
     })
+    return df if granular else df.drop(columns="T_g")
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> None:

@@ -15,10 +15,10 @@ import sys
 from dataclasses import dataclass
 from typing import Any
 
+from models.families import MODELS
 from models.integrate import SOLVERS
 from models.likelihood import CHANNELS, OBSERVED
 from models.scenes import KINDS
-from models.variants import VARIANTS
 
 REQUIRED = object()  # the default of a key that must be given
 
@@ -78,8 +78,9 @@ SCENE_KINDS = tuple(k for k in KINDS if k != "cyclic_triaxial")  # monotonic tes
 JOB: dict[str, tuple[Key, ...]] = {
     "job": (
         Key("name", "string", None, "the job's name (default: the file's stem)"),
-        Key("model", "string", "seed", "the GSH variant to calibrate (`models.VARIANTS`)",
-            choices=tuple(VARIANTS)),
+        Key("model", "string", "seed", "the model to calibrate: a GSH variant "
+            "(`models.VARIANTS`) or `hypoplastic` (`models/hypoplastic.py`)",
+            choices=MODELS),
         Key("output", "string", None, "output folder (default `runs/<name>`), relative to "
             "the current directory"),
         Key("points", "integer", 41, "points per curve in the likelihood: each curve is "
@@ -220,14 +221,14 @@ def _table(rows: tuple[Key, ...], unit: bool = True) -> list[str]:
     return out
 
 
-def _parameter_rows() -> list[str]:
+def _parameter_rows(model: str = "seed") -> list[str]:
+    from models.families import registry
     from models.likelihood import coordinate
-    from models.params import REGISTRY
 
     names = {"log": "log x", "logit1m": "logit(1 - alpha)", "identity": "x"}
     rows = []
-    for n, s in REGISTRY.items():
-        c = coordinate(n, (n,))
+    for n, s in registry(model).items():
+        c = coordinate(n, (n,), model)
         d = "-" if s.default is None else f"`{s.default:g}`"
         rows.append(f"| `{n}` | {s.unit} | {d} | {names.get(c, c)} | {s.doc} |")
     return rows
@@ -281,6 +282,13 @@ def render_markdown() -> str:
               "parameter alone; ratios and `log K` apply when their partner is free too).", "",
               "| name | unit | default | sampling coordinate | meaning |", "|---|---|---|---|---|"]
     lines += _parameter_rows()
+    lines += ["", "### Hypoplasticity (`model = \"hypoplastic\"`)", "",
+              "Von Wolffersdorff's parameters (`models/hypoplastic.py`); its `alpha` and `n` "
+              "are not GSH's. With `e_c0` free, `e_d0` is sampled as `logit(e_d0/e_c0)` and "
+              "`e_i0` as `log(e_i0/e_c0 - 1)`, so Bauer's order `e_d0 < e_c0 < e_i0` holds.",
+              "", "| name | unit | default | sampling coordinate | meaning |",
+              "|---|---|---|---|---|"]
+    lines += _parameter_rows("hypoplastic")
     lines += [
         "",
         "## Table of tests (`gsh job init`)",

@@ -114,7 +114,7 @@ def test_job_init_gives_the_map_search_finite_starting_points(tmp_path):
     ("a,TMD2.csv,drained_triaxial,100,0.97,,true\n", r"every test is a holdout"),
     # a record without p_kpa, which an undrained test is fitted to
     ("a,no_p.csv,undrained_triaxial,100,0.97,,\n", r"lacks column 'p_kpa'"),
-    ("a,TMD2.csv,drained_triaxial,100,1.5,,\n", r"e0 = 1.5 outside .*--e-min and --e-max"),
+    ("a,TMD2.csv,drained_triaxial,100,1.5,,\n", r"e0 = 1.5 .*outside .*--e-min and --e-max"),
 ])
 def test_job_init_errors_name_the_cause(tmp_path, rows, message):
     table = _table(tmp_path, rows)

@@ -50,8 +50,12 @@ class Problem:
 
 
 def build_problem(job: Job) -> Problem:
+    from models import families
     from models.likelihood import CHANNELS, OBSERVED, ModelSpec, Prior, stack_scenes, to_coordinate
-    from models.params import ParamError, make_params
+    from models.params import ParamError
+
+    def make_params(values):
+        return families.make(job.model, values)
 
     if job.model == "seed" and job.fixed.get("alpha1", 0.0) != 0.0:
         raise UserError(f"{job.path}: 'alpha1' is used only by the model 'alpha1'")
@@ -71,9 +75,9 @@ def build_problem(job: Job) -> Problem:
     except ParamError as exc:
         raise UserError(f"{job.path}: params.priors: {exc}") from None
     values = base.to_dict()
-    priors = {n: Prior(to_coordinate(n, values[n], job.free, values),
+    priors = {n: Prior(to_coordinate(n, values[n], job.free, values, job.model),
                        float(job.priors.get(n, {}).get("scale", 1.0))) for n in job.free}
-    spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise,
+    spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise, model=job.model,
                      solver=tuple(sorted(job.solver.items())))
     scenes, data, curves = [], [], []
     for t in job.tests:
@@ -190,7 +194,10 @@ def simulate_draws(prob: Problem, scene, values: dict):
 
     from models.likelihood import solver_for
 
-    solver = solver_for(prob.spec, scene)
+    # the solver of the fitted tests of this kind (their group's strain step, as in the
+    # likelihood), or finer: tests then share one compiled program instead of one each
+    steps = [s.strain_step for s in prob.scenes if s.kind == scene.kind]
+    solver = solver_for(prob.spec, replace(scene, strain_step=max([scene.strain_step, *steps])))
     # the static strain step only chose the solver (done); unified so it splits no cache
     return _simulate_many(prob.base, values, replace(scene, strain_step=0.0), solver)
 

@@ -12,9 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from models.families import MODELS, registry
 from models.integrate import SOLVERS
-from models.params import REGISTRY
-from models.variants import VARIANTS
 from pipeline.io import UserError, read_text
 from pipeline.schema import JOB, SCENE_KINDS, default, keys
 
@@ -118,9 +117,10 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
     j = doc["job"]
     _check_keys("job", j, JOB_KEYS, path)
     model = j.get("model", default("job", "model"))
-    if model not in VARIANTS:
+    if model not in MODELS:
         raise UserError(f"{path}: key 'job.model' = {model!r} is not one of "
-                        f"{', '.join(VARIANTS)}")
+                        f"{', '.join(MODELS)}")
+    known = registry(model)
     noise = j.get("noise", default("job", "noise"))
     if noise not in ("gaussian", "student"):
         raise UserError(f"{path}: key 'job.noise' must be 'gaussian' or 'student'")
@@ -163,10 +163,11 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
     if not isinstance(free, list) or not free or not all(isinstance(x, str) for x in free):
         raise UserError(f"{path}: key 'params.free' must be a non-empty list of names")
     for name in free:
-        if name not in REGISTRY:
-            raise UserError(f"{path}: key 'params.free' names unknown parameter '{name}'")
+        if name not in known:
+            raise UserError(f"{path}: key 'params.free' names unknown parameter '{name}' "
+                            f"(model '{model}' has {', '.join(known)})")
     fixed = prm.get("fixed", {})
-    _check_keys("params.fixed", fixed, set(REGISTRY), path)
+    _check_keys("params.fixed", fixed, set(known), path)
     both = sorted(set(free) & set(fixed))
     if both:
         raise UserError(f"{path}: parameter '{both[0]}' is both free and fixed")

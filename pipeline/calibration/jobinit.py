@@ -23,13 +23,37 @@ from pipeline.schema import JOB, TEST_TABLE, default
 # differ from "registry default, scale 1 in the sampling coordinate". `alpha` stays fixed:
 # element tests see `B0` and `alpha` only through `K = B0 (1-alpha)^(5/2)`
 # (tests/test_facts.py), so freeing both adds a direction the data cannot see.
+# Hypoplasticity: all eight of its parameters are free; the index void ratios and the
+# critical friction angle are measured, so their priors are narrow (a few per cent) but
+# not fixed; h_s, n, alpha, beta have wide priors around middle values for quartz sands.
 FREE: dict[str, list[str]] = {
     "seed": ["B0", "xi", "lambda", "lambda1"],
     "alpha1": ["B0", "xi", "lambda", "lambda1", "alpha1"],
+    "hypoplastic": ["phi_c", "h_s", "n", "e_d0", "e_c0", "e_i0", "alpha", "beta"],
 }
-# alpha1 enters as alpha1 u*:v* with u* ~ 1e-3: O(10-100) is needed to matter
-PRIORS: dict[str, dict[str, float]] = {"alpha1": {"loc": 0.0, "scale": 30.0}}
-FIXED: dict[str, float] = {"alpha": 0.78}
+PRIORS: dict[str, dict[str, dict[str, float]]] = {
+    "seed": {},
+    # alpha1 enters as alpha1 u*:v* with u* ~ 1e-3: O(10-100) is needed to matter
+    "alpha1": {"alpha1": {"loc": 0.0, "scale": 30.0}},
+    "hypoplastic": {"phi_c": {"scale": 0.05}, "h_s": {"scale": 1.0}, "n": {"scale": 0.3},
+                    "e_d0": {"scale": 0.3}, "e_c0": {"scale": 0.05}, "e_i0": {"scale": 0.5},
+                    "alpha": {"scale": 0.5}, "beta": {"scale": 0.5}},
+}
+FIXED: dict[str, dict[str, float]] = {
+    "seed": {"alpha": 0.78, "alpha1": 0.0}, "alpha1": {"alpha": 0.78}, "hypoplastic": {}}
+E_I0_PER_E_C0 = 1.15  # Herle & Gudehus' rule for e_i0 when only e_max is known
+
+
+def index_values(model: str, rho_s: float, e_min: float, e_max: float
+                 ) -> tuple[dict[str, float], dict[str, float]]:
+    """`(fixed, prior centres)` from a sand's index void ratios: GSH's packing densities
+    (fixed), or hypoplasticity's `e_d0 = e_min`, `e_c0 = e_max`, `e_i0 = 1.15 e_max`
+    (prior centres)."""
+    from models.families import is_hypoplastic
+
+    if is_hypoplastic(model):
+        return {}, {"e_d0": e_min, "e_c0": e_max, "e_i0": round(E_I0_PER_E_C0 * e_max, 4)}
+    return {"rho_cp": round(rho_s / (1 + e_min), 1), "rho_lp": round(rho_s / (1 + e_max), 1)}, {}
 
 
 @dataclass
@@ -42,6 +66,7 @@ class JobTemplate:
     points: int = default("job", "points")
     description: str = ""
     fixed: dict[str, float] = field(default_factory=dict)
+    prior_loc: dict[str, float] = field(default_factory=dict)  # centres beside the defaults
     sampler: dict[str, int] = field(default_factory=lambda: {
         k: default("sampler", k) for k in ("chains", "warmup", "samples", "seed")})
     header: str = ""
@@ -61,10 +86,11 @@ def _meaning(section: str, name: str) -> str:
 
 def job_text(tpl: JobTemplate, tests: list[dict]) -> str:
     """A commented job file; `tests` are dicts of `[[tests]]` keys (paths as written)."""
-    from models.params import REGISTRY
+    from models.families import registry
 
     if tpl.model not in FREE:
         raise UserError(f"unknown model '{tpl.model}' (choose from {', '.join(FREE)})")
+    REGISTRY = registry(tpl.model)
     c = "" if not tpl.header else f"# {tpl.header}\n"
     lines = [c + "# A calibration job: `gsh infer` this file. Every key is described in "
              "docs/inputs.md.", "[job]",
@@ -82,17 +108,16 @@ def job_text(tpl: JobTemplate, tests: list[dict]) -> str:
                 lines.append(f"{k.name} = {_toml(t[k.name])}")
         lines.append("")
     free = FREE[tpl.model]
+    where = "models/hypoplastic.py" if tpl.model == "hypoplastic" else "models/params.py"
     lines += ["[params]", "# calibrated; the others are fixed below or take their registry "
-              "defaults (models/params.py)", f"free = {json.dumps(free)}", "",
+              f"defaults ({where})", f"free = {json.dumps(free)}", "",
               "[params.fixed]  # SI units"]
-    fixed = {**FIXED, **tpl.fixed}
-    if tpl.model == "seed":
-        fixed["alpha1"] = 0.0
+    fixed = {**FIXED[tpl.model], **tpl.fixed}
     for k, v in fixed.items():
         lines.append(f"{k} = {_toml(float(v))}  # [{REGISTRY[k].unit}] {REGISTRY[k].doc}")
     for n in free:
-        pr = PRIORS.get(n, {})
-        loc = pr.get("loc", REGISTRY[n].default)
+        pr = PRIORS[tpl.model].get(n, {})
+        loc = tpl.prior_loc.get(n, pr.get("loc", REGISTRY[n].default))
         lines += ["", f"[params.priors.{n}]  # {REGISTRY[n].doc}",
                   f"loc = {_toml(float(loc))}  # prior median [{REGISTRY[n].unit}]",
                   f"scale = {_toml(float(pr.get('scale', 1.0)))}  # sd in the sampling "
@@ -177,7 +202,8 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
     `rho_lp = rho_s/(1+e_max)`; without them the registry's densities are used, and a test
     whose `e0` lies outside them is refused with the remedy.
     """
-    from models.params import REGISTRY
+    from models import families
+    from models.scenes import check_initial_state, make_scene
 
     table, out = Path(table), Path(out)
     if out.exists() and not force:
@@ -187,6 +213,7 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
     rows = read_test_table(table)
     rho_s = {r.get("rho_s", default("tests", "rho_s")) for r in rows}
     fixed: dict[str, float] = {}
+    prior_loc: dict[str, float] = {}
     if (e_min is None) != (e_max is None):
         raise UserError("--e-min and --e-max go together (the sand's index void ratios)")
     if e_min is not None:
@@ -195,17 +222,19 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
         if len(rho_s) > 1:
             raise UserError(f"{table}: tests of different rho_s ({sorted(rho_s)}) share one "
                             "sand's index densities")
-        rs = rho_s.pop()
-        fixed = {"rho_cp": round(rs / (1 + e_min), 1), "rho_lp": round(rs / (1 + e_max), 1)}
-    cp = fixed.get("rho_cp", REGISTRY["rho_cp"].default)
-    lp = fixed.get("rho_lp", REGISTRY["rho_lp"].default)
+        fixed, prior_loc = index_values(model, rho_s.pop(), e_min, e_max)
+    try:
+        params = families.make(model, {**FIXED[model], **fixed, **prior_loc})
+    except ValueError as exc:
+        raise UserError(f"--e-min/--e-max: {exc}") from None
     for r in rows:
-        rs = r.get("rho_s", default("tests", "rho_s"))
-        if not rs / cp - 1 < r["e0"] < rs / lp - 1:
-            raise UserError(
-                f"{table}: test '{r['name']}': e0 = {r['e0']:g} outside the void ratios of "
-                f"random close and loose packing ({rs / cp - 1:.3f}, {rs / lp - 1:.3f}); "
-                "give the sand's index void ratios with --e-min and --e-max")
+        scene = make_scene(r["kind"], r["p0_kpa"], r["e0"],
+                           rho_s=r.get("rho_s", default("tests", "rho_s")), model=model)
+        try:
+            check_initial_state(params, scene)
+        except ValueError as exc:
+            raise UserError(f"{table}: test '{r['name']}': {exc}; give the sand's index void "
+                            "ratios with --e-min and --e-max") from None
     name = name or (out.stem if out.stem != "job" else out.parent.name)
     base = out.parent.resolve()
     tests = []
@@ -214,6 +243,7 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
         t["file"] = Path(os.path.relpath(r["_path"].resolve(), base)).as_posix()
         tests.append(t)
     tpl = JobTemplate(name=name, model=model, output=f"runs/{name}", fixed=fixed,
+                      prior_loc=prior_loc,
                       header=f"written by gsh job init from {table.name}")
     text = job_text(tpl, tests)
     from pipeline.calibration.job import load_job

@@ -91,9 +91,10 @@ def _sha(path: Path) -> str:
 def summarize(prob, dt, sampling_s: float) -> tuple:
     import arviz as az
 
-    from models.likelihood import CHANNELS, noise_names
-    from models.params import REGISTRY
+    from models.families import registry
+    from models.likelihood import CHANNELS, coordinate, noise_names
 
+    REGISTRY = registry(prob.spec.model)
 
     names = list(prob.spec.free)
     noise = list(noise_names(prob.groups))
@@ -116,19 +117,20 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
         z = np.asarray(dt.posterior[f"z_{n}"].values).ravel()
         lo, hi = summ.loc[n, "hdi94_lb"], summ.loc[n, "hdi94_ub"]
         width_ratio = float(np.std(z) / prob.spec.priors[n].scale)
-        from models.likelihood import coordinate
-
+        c = coordinate(n, prob.spec.free, prob.spec.model)
+        ref = c.partition(":")[2]
         fitted["parameters"][n] = {
             "sampled_as": {"log": f"log {n}", "logit1m": "logit(1-alpha)", "identity": n,
-                           "K": "log K, K = B0 (1-alpha)^(5/2)"}.get(
-                coordinate(n, prob.spec.free), coordinate(n, prob.spec.free).replace(
-                    "ratio:", f"log({n}/") + ")"),
+                           "K": "log K, K = B0 (1-alpha)^(5/2)",
+                           f"ratio:{ref}": f"log({n}/{ref})",
+                           f"fraction:{ref}": f"logit({n}/{ref})",
+                           f"excess:{ref}": f"log({n}/{ref} - 1)"}[c],
             "median": float(np.median(x)), "mean": float(np.mean(x)), "sd": float(np.std(x)),
             "hdi94": [float(lo), float(hi)], "unit": REGISTRY[n].unit,
             "posterior_to_prior_width": width_ratio,
             **constraint(width_ratio, diag),
         }
-        if coordinate(n, prob.spec.free) == "K":
+        if c == "K":
             # the data constrain K, not B0: B0's marginal inherits the prior of 1 - alpha
             fitted["parameters"][n].update(constraint(np.inf, diag))
             fitted["parameters"][n]["note"] = "only K = B0 (1-alpha)^(5/2) is identified"

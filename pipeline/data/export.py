@@ -51,8 +51,10 @@ def fitted_table(run: Path):
                          "hdi94_lo": v["hdi94"][0], "hdi94_hi": v["hdi94"][1],
                          "constrained_by_data": bool(v.get("constrained_by_data", True)),
                          "kind": "free" if kind == "parameters" else "derived"})
-    from models.params import REGISTRY
+    from models.families import MODELS, registry
 
+    model = fitted.get("provenance", {}).get("model")
+    REGISTRY = registry(model if model in MODELS else "seed")
     for name, value in fitted.get("fixed", {}).items():
         rows.append({"name": name, "unit": REGISTRY[name].unit if name in REGISTRY else "",
                      "value": value, "mean": np.nan, "sd": np.nan, "hdi94_lo": np.nan,

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.calibration.jobinit import FREE, JobTemplate, job_text
+from pipeline.calibration.jobinit import FREE, JobTemplate, index_values, job_text
 from pipeline.data.kfs import E_MAX, E_MIN, RHO_S
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -32,8 +32,6 @@ JOBS_DIR = ROOT / "data" / "jobs"
 DRAINED_FIT = ("TMD2", "TMD4", "TMD7", "TMD9", "TMD12", "TMD14", "TMD17", "TMD19", "TMD22",
                "TMD24")
 DRAINED_ALL = tuple(f"TMD{i}" for i in range(1, 26))
-FIXED = {"rho_cp": round(RHO_S / (1 + E_MIN), 1), "rho_lp": round(RHO_S / (1 + E_MAX), 1),
-         "alpha": 0.78}
 SAMPLER = {"chains": 2, "warmup": 300, "samples": 300, "seed": 0}
 POINTS = 31
 
@@ -61,6 +59,9 @@ def job_toml(name: str) -> str:
     same writer as `gsh job init`."""
     set_name, model = JOBS[name]
     desc, fit, held = SETS[set_name]
+    fixed, loc = index_values(model, RHO_S, E_MIN, E_MAX)
+    if model != "hypoplastic":  # its K = B0 (1-alpha)^(5/2) alone is seen (module docstring)
+        fixed["alpha"] = 0.78
     table = pd.read_csv(KFS_DIR / "tests.csv").set_index("test")
     tests = [{"name": t, "file": f"../../literature/kfs/{table.loc[t].file}",
               "kind": table.loc[t].kind, "p0_kpa": float(table.loc[t].p0_kpa),
@@ -68,7 +69,8 @@ def job_toml(name: str) -> str:
               "direction": table.loc[t].direction, "holdout": t in held}
              for t in (*fit, *held)]
     tpl = JobTemplate(name=name, model=model, output=f"runs/{name}", points=POINTS,
-                      description=f"{desc}; model {model}", fixed=FIXED, sampler=SAMPLER,
+                      description=f"{desc}; model {model}", fixed=fixed, prior_loc=loc,
+                      sampler=SAMPLER,
                       header="written by pipeline.studies.literature.write_jobs; regenerate, "
                       "do not edit")
     return job_text(tpl, tests)
@@ -125,7 +127,7 @@ def report_job(name: str, run_dir: Path, dest: Path, redraw: bool = True) -> dic
         "stress_rel_rmse" in (dest / "metrics.csv").read_text().split("\n", 1)[0])
     # (metrics of an earlier layout are recomputed)
     if not redraw and current:
-        return _job_row(name, job, run_dir, pd.read_csv(dest / "metrics.csv"))
+        return _job_row(name, job, run_dir, pd.read_csv(dest / "metrics.csv"), dest)
     if not (run_dir / "metrics.csv").is_file():  # a run of an earlier version: redraw it
         from pipeline.calibration.infer import build_problem
         from pipeline.calibration.report import redraw
@@ -150,12 +152,18 @@ def report_job(name: str, run_dir: Path, dest: Path, redraw: bool = True) -> dic
     _pair_figure(run_dir, job.free, dest / "pair.png")
     metrics = metrics_frame(preds, fitted)
     atomic_write(dest / "metrics.csv", lambda t: metrics.to_csv(t, index=False))
-    return _job_row(name, job, run_dir, metrics)
+    return _job_row(name, job, run_dir, metrics, dest)
 
 
-def _job_row(name: str, job, run_dir: Path, metrics: pd.DataFrame) -> dict:
+def _job_row(name: str, job, run_dir: Path, metrics: pd.DataFrame,
+             dest: Path | None = None) -> dict:
     loo, _ = loo_table(run_dir)
     k = np.asarray(loo.pareto_k)
+    if dest is not None:  # kept, so a later model can be compared point by point (merge)
+        from pipeline.io import atomic_write
+
+        pw = pd.DataFrame({"elpd_i": np.asarray(loo.elpd_i).ravel(), "pareto_k": k.ravel()})
+        atomic_write(dest / "loo_pointwise.csv", lambda t: pw.to_csv(t, index=False))
     diag = json.loads((run_dir / "diagnostics.json").read_text())
     from pipeline.calibration.predict import aggregate
 
@@ -201,6 +209,34 @@ def compare_variants(runs: dict[str, Path]) -> pd.DataFrame:
                          "dse": float(r["dse"]), "p_worse": r.get("p_worse"),
                          "diagnostic": str(r.get("diag_diff") or r.get("diag_elpd") or "")})
     return pd.DataFrame(rows)
+
+
+def merge_comparison(old: pd.DataFrame, new: pd.DataFrame, dest: Path) -> pd.DataFrame:
+    """`comparison.csv` rows of this run beside the existing rows of models not run now.
+
+    Ranks and `elpd_diff` are recomputed per set from `elpd_loo`; the standard error of a
+    difference (`dse`) is the paired one, `sqrt(n var(elpd_i - elpd_j))`, where both jobs'
+    `loo_pointwise.csv` are in `dest` (same points, same order), else left empty.
+    """
+    if len(new):
+        old = old[~old.set_index(["set", "model"]).index.isin(
+            new.set_index(["set", "model"]).index)]
+    both = pd.concat([old, new], ignore_index=True)
+    out = []
+    for set_name, g in both.groupby("set", sort=False):
+        g = g.sort_values("elpd_loo", ascending=False).reset_index(drop=True)
+        best = g.iloc[0]
+        pw = {}
+        for m in g.model:
+            f = dest / f"kfs-{set_name}-{m}" / "loo_pointwise.csv"
+            pw[m] = pd.read_csv(f).elpd_i.to_numpy() if f.is_file() else None
+        for i, r in g.iterrows():
+            a, b = pw.get(best.model), pw.get(r.model)
+            dse = (0.0 if i == 0 else float(np.sqrt(len(a) * np.var(a - b))))\
+                if a is not None and b is not None and len(a) == len(b) else np.nan
+            out.append({**r.to_dict(), "rank": i, "elpd_diff": float(best.elpd_loo - r.elpd_loo),
+                        "dse": dse})
+    return pd.DataFrame(out)
 
 
 def _fmt(x, spec: str = ".3g") -> str:
@@ -307,8 +343,9 @@ def index_html(rows: pd.DataFrame, cmp: pd.DataFrame) -> str:
 
 
 def run(out: str | Path | None = None, only: list[str] | None = None, reuse: bool = False,
-        quick: bool = False) -> int:
-    """Run the bundled KFS jobs (or reuse complete runs) and write `reports/kfs/`."""
+        quick: bool = False, merge: bool = False) -> int:
+    """Run the bundled KFS jobs (or reuse complete runs) and write `reports/kfs/`;
+    `merge` keeps the rows of jobs not run now from the existing tables."""
     from pipeline.calibration.infer import run_job
     from pipeline.calibration.job import load_job
     from pipeline.io import UserError, atomic_write
@@ -342,6 +379,18 @@ def run(out: str | Path | None = None, only: list[str] | None = None, reuse: boo
               f"{r['stress_coverage_heldout']:.2f}", flush=True)
     table = pd.DataFrame(rows)
     cmp = compare_variants(runs)
+    if merge and (dest / "jobs.csv").is_file():
+        old = pd.read_csv(dest / "jobs.csv")
+        old = old[~old.job.isin(table.job)]
+        table = pd.concat([old, table], ignore_index=True)
+        table["order"] = table.job.map({j: i for i, j in enumerate(JOBS)})
+        table = table.sort_values("order").drop(columns="order").reset_index(drop=True)
+        old_cmp = pd.read_csv(dest / "comparison.csv") if (dest / "comparison.csv").is_file() \
+            else pd.DataFrame()
+        new_cmp = cmp if len(cmp) else pd.DataFrame(
+            [{"set": r["set"], "model": r["model"], "elpd_loo": r["elpd_loo"],
+              "se": r["elpd_loo_se"], "p_loo": r["p_loo"]} for r in rows if "elpd_loo" in r])
+        cmp = merge_comparison(old_cmp, new_cmp, dest)
     atomic_write(dest / "jobs.csv", lambda t: table.to_csv(t, index=False))
     atomic_write(dest / "comparison.csv", lambda t: cmp.to_csv(t, index=False))
     atomic_write(dest / "index.html", lambda t: t.write_text(index_html(table, cmp)))
