@@ -254,11 +254,30 @@ FIG2_CASES = {  # name -> (P_ampl / q_ampl, the seed's q group)
 FIG2_CYCLES = 6
 
 
-def fig2() -> tuple[pd.DataFrame, dict]:
-    """The three cyclic tests of Fig 2 (GSH, every term but the cap), one long table."""
+def default_cycle_params() -> tuple[dict, dict]:
+    """The registry defaults (the seed's ratios of Fig 1) with the seed's Fig 2 state:
+    `alpha = 0`, `rho0 = 0.94 rho_cp`; the loads keep the seed's ratios `q_ampl/P_av`
+    (0.12 small, 1.2 large) about `P_av = 100 kPa`, at 0.1 Hz."""
     import models
 
-    prm, sc = seed_cycle_params()
+    d = models.default_params().to_dict()
+    s = SEED_FIG2
+    nu1 = math.sqrt(2 * s["nu1_sq_half"])
+    q_per_p = 6.0 / (5.0 * nu1 * s["P_av"])  # q_ampl / P_av per unit of the seed's q group
+    rho0 = 0.94 * d["rho_cp"]
+    scales = {"stress": P_AV_KPA * 1e3 / s["P_av"], "strain": 1.0 / (nu1 * s["kappa"]),
+              "q_unit": q_per_p * P_AV_KPA * 1e3, "rho0": rho0, "e0": 2650.0 / rho0 - 1.0}
+    return {"alpha": 0.0}, scales
+
+
+def fig2(which: str = "defaults") -> tuple[pd.DataFrame, dict]:
+    """The three cyclic tests of Fig 2 (GSH, every term but the cap), one long table:
+    `which` is `defaults` (`default_cycle_params`) or `seed_groups` (`seed_cycle_params`)."""
+    import jax
+
+    import models
+
+    prm, sc = default_cycle_params() if which == "defaults" else seed_cycle_params()
     p = models.make_params(prm)
     frames = []
     for name, (p_frac, group) in FIG2_CASES.items():
@@ -269,7 +288,10 @@ def fig2() -> tuple[pd.DataFrame, dict]:
             cycles=FIG2_CYCLES, n=60 * FIG2_CYCLES + 1,
             terms=models.Terms(Tg="dynamic", cap=False, P_T=True, viscous=True))
         res = models.simulate(p, scene)
-        k = int(res.fail_index)
+        k = max(int(res.fail_index), 1)
+        # the control holds the rate-free stress on the program; the outputs add the
+        # viscous stress, whose size says whether the test is quasi-static
+        target = jax.vmap(scene.program.target)(res.t)
         sig_r = np.asarray(res.p - res.q / 3.0)[:k]
         sig_a = np.asarray(res.p + 2.0 * res.q / 3.0)[:k]
         eps_a = np.asarray(res.eps_a)[:k]
@@ -282,7 +304,9 @@ def fig2() -> tuple[pd.DataFrame, dict]:
             # the seed's strains are int v dt (extension positive): eps = -(ours)
             "eps_1": -eps_r, "eps_3": -eps_a,
             "eps_q_scaled": (-eps_a + eps_r) / sc["strain"],
-            "e_minus_e0": np.asarray(res.e)[:k] - sc["e0"], "T_g": np.asarray(res.T_g)[:k]}))
+            "e_minus_e0": np.asarray(res.e)[:k] - sc["e0"], "T_g": np.asarray(res.T_g)[:k],
+            "viscous_over_P": np.max(np.abs(np.asarray(target)[:k] - np.stack([sig_r, sig_a], 1)),
+                                     axis=1) / (P_AV_KPA * 1e3)}))
     return pd.concat(frames, ignore_index=True), {"params": prm, "scales": sc}
 
 
@@ -311,7 +335,7 @@ def loop_shape(d: pd.DataFrame) -> dict[str, float]:
             "e_change_per_cycle": float(de[-1] - de[0])}
 
 
-def plot_fig2(df: pd.DataFrame, path: Path) -> None:
+def plot_fig2(df: pd.DataFrame, path: Path, title: str) -> None:
     from pipeline.plots import _pyplot, _save
 
     plt = _pyplot()
@@ -332,7 +356,7 @@ def plot_fig2(df: pd.DataFrame, path: Path) -> None:
         for ax in axes[:, j]:
             ax.grid(alpha=0.3)
             ax.ticklabel_format(style="sci", scilimits=(-3, 3))
-    fig.suptitle("Seed Fig 2: GSH under stress cycles (5.3g), every term but the cap",
+    fig.suptitle(f"Seed Fig 2: GSH under stress cycles (5.3g), every term but the cap; {title}",
                  fontsize=11)
     fig.tight_layout()
     _save(fig, path)
@@ -352,17 +376,23 @@ def run(out: str | Path) -> int:
     write_csv(metrics, out / "fig1_envelopes.csv")
     plot_fig1(resp, out / "fig1_envelopes.png")
     print(metrics.to_string(index=False, float_format=lambda x: f"{x:.4g}"))
-    print("Fig 2: stress cycles (GSH, dynamic T_g) ...", flush=True)
-    cyc, setup = fig2()
-    write_csv(cyc, out / "fig2_cycles.csv")
-    plot_fig2(cyc, out / "fig2_cycles.png")
-    shapes = {name: {"status": str(d.status.iloc[0]), **loop_shape(d)}
-              for name, d in cyc.groupby("case")}
-    for name, s in shapes.items():
-        print(f"  {name}: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
-                                        for k, v in s.items()))
-    doc = {"fig2_setup": setup, "fig2_shapes": shapes}
+    doc = {}
+    for which, stem, title in (
+            ("defaults", "fig2_cycles", "registry defaults, alpha = 0, rho0 = 0.94 rho_cp"),
+            ("seed_groups", "fig2_seed_groups", "the seed's dimensionless groups as read")):
+        print(f"Fig 2 ({which}): stress cycles (GSH, dynamic T_g) ...", flush=True)
+        cyc, setup = fig2(which)
+        write_csv(cyc, out / f"{stem}.csv")
+        plot_fig2(cyc, out / f"{stem}.png", title)
+        shapes = {name: {"status": str(d.status.iloc[0]), "points": len(d),
+                         "viscous_over_P_max": float(d.viscous_over_P.max()),
+                         **(loop_shape(d) if len(d) > 2 else {})}
+                  for name, d in cyc.groupby("case")}
+        for name, s in shapes.items():
+            print(f"  {name}: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float)
+                                            else f"{k} {v}" for k, v in s.items()))
+        doc[which] = {"setup": setup, "shapes": shapes}
     atomic_write(out / "figures.json", lambda tmp: tmp.write_text(json.dumps(doc, indent=2)))
-    print(f"wrote {out}/fig1_*.csv, fig1_envelopes.png, fig2_cycles.csv, fig2_cycles.png, "
+    print(f"wrote {out}/fig1_*.csv, fig1_envelopes.png, fig2_cycles.*, fig2_seed_groups.*, "
           "figures.json")
     return 0

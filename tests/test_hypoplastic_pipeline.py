@@ -1,0 +1,149 @@
+"""Hypoplasticity through the pipeline: `gsh simulate --model hypoplastic`, jobs, job init,
+the likelihood's coordinates, and the seed's Fig 1 responses against closed forms."""
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import models
+from models import hypoplastic as H
+from pipeline.calibration.job import parse_job
+from pipeline.cli import main
+from pipeline.io import UserError
+
+from . import reference, reference_hypo
+from .test_schema_jobinit import ROWS, _table
+
+SCENE = {"kind": "drained_triaxial", "p0_kpa": 100.0, "e0": 0.8, "axial_rate": 1e-5,
+         "eps_a_max": 0.05, "n": 11}
+
+
+def _simulate(tmp_path, params, scene=SCENE):
+    (tmp_path / "s.json").write_text(json.dumps(scene))
+    (tmp_path / "p.json").write_text(json.dumps(params))
+    out = tmp_path / "out.csv"
+    rc = main(["simulate", "--scene", str(tmp_path / "s.json"), "--params",
+               str(tmp_path / "p.json"), "--out", str(out), "--model", "hypoplastic"])
+    return rc, out
+
+
+def test_simulate_cli_writes_a_hypoplastic_curve(tmp_path, capsys):
+    rc, out = _simulate(tmp_path, {"phi_c": 30.0})
+    assert rc == 0, capsys.readouterr().err
+    df = pd.read_csv(out)
+    assert list(df.columns) == ["eps_a", "eps_v", "q_kpa", "p_kpa", "e", "t_s"]
+    ref = models.simulate(H.make_hypo_params({"phi_c": 30.0}), models.make_scene(
+        "drained_triaxial", 100.0, 0.8, eps_a_max=0.05, n=11, model="hypoplastic"))
+    np.testing.assert_allclose(df.q_kpa, np.asarray(ref.q) / 1e3, rtol=1e-8)
+
+
+@pytest.mark.parametrize(("params", "scene", "message"), [
+    ({"B0": 4e9}, SCENE, "unknown parameter 'B0'"),
+    ({"e_d0": 1.2}, SCENE, "e_d0 < e_c0 < e_i0"),
+    ({}, {**SCENE, "e0": 1.3}, "outside the hypoplastic bounds"),
+])
+def test_simulate_cli_names_the_cause(tmp_path, capsys, params, scene, message):
+    rc, out = _simulate(tmp_path, params, scene)
+    err = capsys.readouterr().err
+    assert rc != 0 and message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_job_init_and_parse_a_hypoplastic_job(tmp_path):
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.job import load_job
+    from pipeline.calibration.jobinit import init_job
+
+    out = init_job(_table(tmp_path, ROWS), "hypoplastic", tmp_path / "h.toml",
+                   e_min=0.70, e_max=1.10)
+    job = load_job(out)
+    assert job.model == "hypoplastic" and set(job.free) == set(H.REGISTRY)
+    # the index void ratios are prior centres, not fixed values
+    assert job.fixed == {}
+    assert job.priors["e_d0"]["loc"] == 0.70 and job.priors["e_c0"]["loc"] == 1.10
+    assert job.priors["e_i0"]["loc"] == pytest.approx(1.265)
+    prob = build_problem(job)
+    from models.likelihood import constrain
+
+    z = {n: prob.spec.priors[n].loc for n in prob.spec.free}
+    values = constrain(prob.spec, z, prob.base)
+    for n in ("e_d0", "e_c0", "e_i0", "phi_c"):  # each coordinate maps back to its centre
+        assert float(values[n]) == pytest.approx(job.priors[n]["loc"], rel=1e-12)
+    # Bauer's order holds for any point of the e_d0 / e_i0 coordinates
+    z2 = {**z, "e_d0": 8.0, "e_i0": -8.0}
+    v2 = constrain(prob.spec, z2, prob.base)
+    assert float(v2["e_d0"]) < float(v2["e_c0"]) < float(v2["e_i0"])
+
+
+def test_a_hypoplastic_job_refuses_gsh_parameters(tmp_path):
+    doc = {"job": {"model": "hypoplastic"},
+           "tests": [{"file": "x.csv", "kind": "drained_triaxial", "p0_kpa": 100, "e0": 0.8}],
+           "params": {"free": ["B0"]}}
+    with pytest.raises(UserError, match="unknown parameter 'B0' .*model 'hypoplastic' has phi_c"):
+        parse_job(doc, tmp_path / "job.toml")
+
+
+# --- the seed's Fig 1 ----------------------------------------------------------------------
+
+def test_fig1_hypoplastic_isotropic_response_is_the_closed_form():
+    """At an isotropic state a pure pressure increment gives d epsilon = 3 dP / K with
+    the tangent of the tensor-form reference (tests/reference_hypo.py), solved here by
+    bisection, and no shear strain."""
+    from scipy.optimize import brentq
+
+    from pipeline.studies import seed
+
+    hp = H.make_hypo_params({})
+    P, e = 150e3, 0.8
+    R = seed.response("hypoplastic", hp, np.array([P, P]), e, np.array([math.pi / 2, -math.pi / 2]))
+    for sign, (dg, de) in zip((1, -1), R, strict=True):
+        def rate(d):
+            return -reference_hypo.objective_rate(-P * np.eye(3), e, d * np.eye(3),
+                                                  hp.to_dict())[0, 0] - sign * 1e3  # noqa: B023
+        d = brentq(rate, -1e-3, 1e-3, xtol=1e-20)
+        assert dg == pytest.approx(0.0, abs=1e-14)
+        assert de == pytest.approx(-3 * d, rel=1e-9)
+    # loading is softer than unloading: the |D| term of (hyp)
+    assert abs(R[0, 1]) > abs(R[1, 1])
+
+
+def test_fig1_gsh_without_relaxation_is_elastic():
+    """With lambda = lambda1 = 0 GSH is elastic: the envelope is point-symmetric and the
+    pure pressure response is the closed-form bulk stiffness of w1 (tests/reference.py)."""
+    from pipeline.studies import seed
+
+    p = models.make_params({"gamma0": 0.0, "lambda": 0.0, "lambda1": 0.0})
+    P, e = 150e3, 0.8
+    rho = 2650.0 / 1.8
+    th = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    R = seed.response("gsh", p, np.array([P, P]), e, th)
+    np.testing.assert_allclose(R[:4], -R[4:], rtol=1e-8, atol=1e-16)
+    Pd = p.to_dict()
+    one = 1 - Pd["alpha"]
+
+    def pressure(Delta, rho_):
+        pr, pa = reference.pi_closed(-Delta / 3, -Delta / 3, rho_, Pd)
+        return one * (2 * pr + pa) / 3
+
+    Delta = float(np.asarray(seed.gsh_elastic_state(p, np.array([P, P]), rho))[0]) * -3
+    assert pressure(Delta, rho) == pytest.approx(P, rel=1e-9)
+    h = 1e-7
+    dP_dDelta = (pressure(Delta * (1 + h), rho) - pressure(Delta * (1 - h), rho)) / (2 * h * Delta)
+    dP_drho = (pressure(Delta, rho * (1 + h)) - pressure(Delta, rho * (1 - h))) / (2 * h * rho)
+    K = one * dP_dDelta + rho * dP_drho  # d Delta = (1-alpha) d eps, d rho = rho d eps
+    assert R[2, 1] == pytest.approx(1e3 / K, rel=1e-6)  # theta = 90 deg: dP = 1 kPa
+    assert R[2, 0] == pytest.approx(0.0, abs=1e-14)
+
+
+def test_envelope_metrics_of_an_ellipse():
+    from pipeline.studies import seed
+
+    th = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    R = np.stack([3 * np.cos(th), np.sin(th)], 1)
+    m = seed.envelope_metrics(R)
+    assert m["anisotropy"] == pytest.approx(3.0, rel=1e-6)
+    assert m["centre_offset"] == pytest.approx(0.0, abs=1e-12)
+    assert abs(m["angle_max_deg"]) in (0.0, 180.0)
