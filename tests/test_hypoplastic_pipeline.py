@@ -82,7 +82,7 @@ def test_a_hypoplastic_job_refuses_gsh_parameters(tmp_path):
     doc = {"job": {"model": "hypoplastic"},
            "tests": [{"file": "x.csv", "kind": "drained_triaxial", "p0_kpa": 100, "e0": 0.8}],
            "params": {"free": ["B0"]}}
-    with pytest.raises(UserError, match="unknown parameter 'B0' .*model 'hypoplastic' has phi_c"):
+    with pytest.raises(UserError, match=r"unknown parameter 'B0' .*model 'hypoplastic' has phi_c"):
         parse_job(doc, tmp_path / "job.toml")
 
 
