@@ -147,3 +147,6 @@ def test_envelope_metrics_of_an_ellipse():
     assert m["anisotropy"] == pytest.approx(3.0, rel=1e-6)
     assert m["centre_offset"] == pytest.approx(0.0, abs=1e-12)
     assert abs(m["angle_max_deg"]) in (0.0, 180.0)
+    assert m["axis_ratio"] == pytest.approx(3.0, rel=1e-6)
+    assert min(m["axis_deg"], 180 - m["axis_deg"]) == pytest.approx(0.0, abs=1e-9)
+
