@@ -38,6 +38,7 @@ POINTS = 31
 UNDRAINED_COMPRESSION = tuple(f"TMU{i}" for i in range(1, 7))
 UNDRAINED_EXTENSION = tuple(f"TMU{i}" for i in range(7, 13))
 OEDOMETER_ALL = tuple(f"OE{i}" for i in range(1, 13))
+OEDOMETER_FIT = ("OE1", "OE3", "OE5", "OE7", "OE9", "OE11")
 JOINT_FIT = ("TMD2", "TMD7", "TMD12", "TMD17", "TMD22", *UNDRAINED_COMPRESSION, "OE3", "OE7",
              "OE11")
 
@@ -47,6 +48,8 @@ SETS = {
                 DRAINED_FIT, tuple(t for t in DRAINED_ALL if t not in DRAINED_FIT)),
     "undrained": ("undrained triaxial compression TMU1-6 fitted, extension TMU7-12 held out",
                   UNDRAINED_COMPRESSION, UNDRAINED_EXTENSION),
+    "oedometer": ("oedometer tests with an unload-reload loop, every other density fitted",
+                  OEDOMETER_FIT, tuple(t for t in OEDOMETER_ALL if t not in OEDOMETER_FIT)),
     "joint": ("drained (~100 kPa, 5 densities) + undrained compression + 3 oedometer tests",
               JOINT_FIT, tuple(t for t in (*DRAINED_ALL, *UNDRAINED_EXTENSION, *OEDOMETER_ALL)
                                if t not in JOINT_FIT)),

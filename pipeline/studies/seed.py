@@ -143,12 +143,18 @@ def response(model: str, params, sig2: np.ndarray, e: float,
 
 def envelope_metrics(R: np.ndarray) -> dict[str, float]:
     """Length and angle of the envelope's longest and shortest responses, its anisotropy
-    (longest/shortest) and the offset of its centre relative to its mean radius (the
-    incremental nonlinearity: 0 for a linear, elliptic response)."""
+    (longest/shortest), the orientation of its principal axis (second moment about its
+    centre, degrees in [0, 180) from the d gamma axis) and the offset of its centre
+    relative to its mean radius (the incremental nonlinearity: 0 for a linear, elliptic
+    response)."""
     r = np.hypot(R[:, 0], R[:, 1])
     i, j = int(np.nanargmax(r)), int(np.nanargmin(r))
     centre = np.nanmean(R, axis=0)
+    X = R[~np.isnan(R[:, 0])] - centre
+    w, V = np.linalg.eigh(X.T @ X)
+    axis = float(np.degrees(np.arctan2(V[1, -1], V[0, -1]))) % 180.0
     return {"r_max": float(r[i]), "angle_max_deg": float(np.degrees(np.arctan2(R[i, 1], R[i, 0]))),
+            "axis_deg": axis, "axis_ratio": float(np.sqrt(w[-1] / w[0])),
             "r_min": float(r[j]), "anisotropy": float(r[i] / r[j]),
             "centre_offset": float(np.hypot(*centre) / np.nanmean(r))}
 
