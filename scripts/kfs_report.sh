@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate reports/kfs/ from the original Karlsruhe fine sand files: conversion, the
-# bundled job files, the six calibrations and their reports (about 1-2 h on 2 cores).
+# bundled job files, the twelve calibrations (GSH seed and alpha1, hypoplasticity; on the
+# drained, undrained, oedometer and joint sets) and their reports (about 4 h on 2 cores).
 # Extra arguments go to `gsh literature` (e.g. --reuse, --only kfs-drained-seed).
 set -euo pipefail
 cd "$(dirname "$0")/.."

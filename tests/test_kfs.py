@@ -235,3 +235,31 @@ map_starts = 8
                                         r"\(yield, median eps_a"):
         run_job(job, progress=False)
     assert not (tmp_path / "run").exists()
+
+
+def test_merge_comparison_keeps_other_models_and_pairs_the_standard_error(tmp_path):
+    """Rows of a model run now replace its old row; ranks and differences are recomputed
+    from elpd; the difference's standard error is the paired one where both jobs' pointwise
+    LOO is there, and left empty where it is not."""
+    from pipeline.studies.literature import merge_comparison
+
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(-3, 1, 50), rng.normal(-2, 1, 50)
+    for model, x in (("alpha1", a), ("hypoplastic", b)):
+        d = tmp_path / f"kfs-drained-{model}"
+        d.mkdir()
+        pd.DataFrame({"elpd_i": x, "pareto_k": 0.1}).to_csv(d / "loo_pointwise.csv")
+    old = pd.DataFrame([
+        {"set": "drained", "model": "seed", "elpd_loo": -900.0, "se": 9.0},
+        {"set": "drained", "model": "alpha1", "elpd_loo": a.sum(), "se": 1.0},
+        {"set": "drained", "model": "hypoplastic", "elpd_loo": -5000.0, "se": 1.0}])
+    new = pd.DataFrame([{"set": "drained", "model": "hypoplastic", "elpd_loo": b.sum(),
+                         "se": 1.0}])
+    out = merge_comparison(old, new, tmp_path).set_index("model")
+    assert list(out.sort_values("rank").index) == ["hypoplastic", "alpha1", "seed"]
+    assert out.loc["hypoplastic", "elpd_loo"] == pytest.approx(b.sum())  # the new row
+    assert out.loc["alpha1", "elpd_diff"] == pytest.approx(b.sum() - a.sum())
+    diff = b - a
+    se = np.sqrt(np.sum((diff - diff.mean()) ** 2))  # sqrt(n var) written out
+    assert out.loc["alpha1", "dse"] == pytest.approx(se)
+    assert np.isnan(out.loc["seed", "dse"])  # no pointwise LOO for seed

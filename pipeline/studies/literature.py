@@ -4,11 +4,16 @@
 (`data/jobs/kfs-*`, written by `write_jobs` from `JOBS`), then for each: LOO (ArviZ, PSIS,
 with its standard error and Pareto-k counts), posterior predictive 94 % bands and q RMSE
 for every fitted and held-out test, held-out coverage, prior against posterior width; and
-the comparison of the two model variants on the same data (`az.compare`).
+the comparison of the models fitted to the same data (`az.compare`): the GSH variants and
+hypoplasticity, the baseline. `--merge` adds the jobs run now to the tables already in
+the report folder (their pointwise LOO is kept in `loo_pointwise.csv`, so differences
+between jobs run at different times keep their paired standard error).
 
 Choices that are not fitted (stated in the jobs and the report):
 - `rho_cp`, `rho_lp` from the index void ratios, `rho_s/(1+e_min)` and `rho_s/(1+e_max)`;
 - `alpha` fixed: element tests see `B0` and `alpha` only as `K = B0 (1-alpha)^(5/2)`;
+- hypoplasticity: the index void ratios and the critical friction angle are prior centres
+  (`e_d0 = e_min`, `e_c0 = e_max`, `e_i0 = 1.15 e_max`, `phi_c = 33.1 deg`), not fixed;
 - the drained set is fitted on the ~100 and ~300 kPa tests of all five densities and the
   ~50, ~200 and ~400 kPa tests are held out (interpolation and extrapolation in pressure),
   to keep a job within minutes on two cores.
