@@ -108,11 +108,17 @@ def cmd_infer(args) -> int:
     return 0
 
 
+SYNTH_FREE = ("B0", "alpha", "lambda", "lambda1")
+
+
 def cmd_synth(args) -> int:
+    from pipeline.calibration.jobinit import FREE
     from pipeline.data.synth import make_synthetic
 
+    default = FREE[args.model] if args.model == "hypoplastic" else SYNTH_FREE
+    free = default if args.free is None else args.free.split(",")
     out = make_synthetic(args.params, args.scene, args.out, args.noise_q_kpa, args.noise_v,
-                         args.seed, tuple(args.free.split(",")), args.model)
+                         args.seed, tuple(free), args.model)
     print(f"wrote {len(args.scene)} synthetic curves, truth.json and job.toml to {out}/")
     return 0
 
@@ -162,8 +168,6 @@ def cmd_bench(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from models.families import MODELS
-    from models.variants import VARIANTS
-
     ap = argparse.ArgumentParser(prog="gsh", description=(
         "Granular Solid Hydrodynamics element tests and their calibration."))
     sub = ap.add_subparsers(dest="command", required=True)
@@ -197,9 +201,10 @@ def build_parser() -> argparse.ArgumentParser:
     yp.add_argument("--noise-q-kpa", type=float, default=3.0)
     yp.add_argument("--noise-v", type=float, default=5e-4)
     yp.add_argument("--seed", type=int, default=0)
-    yp.add_argument("--free", default="B0,alpha,lambda,lambda1",
-                    help="comma-separated free parameters of the written job")
-    yp.add_argument("--model", default="seed", choices=list(VARIANTS))
+    yp.add_argument("--free", default=None,
+                    help="comma-separated free parameters of the written job (default "
+                    f"{','.join(SYNTH_FREE)}; hypoplastic: all eight)")
+    yp.add_argument("--model", default="seed", choices=list(MODELS))
     yp.set_defaults(func=cmd_synth)
 
     jp = sub.add_parser("job", help="write job files").add_subparsers(dest="job_command",

@@ -150,3 +150,33 @@ def test_envelope_metrics_of_an_ellipse():
     assert m["axis_ratio"] == pytest.approx(3.0, rel=1e-6)
     assert min(m["axis_deg"], 180 - m["axis_deg"]) == pytest.approx(0.0, abs=1e-9)
 
+
+
+@pytest.mark.slow
+def test_synthetic_hypoplastic_calibration_recovers_the_truth(tmp_path):
+    """`gsh synth --model hypoplastic` then `gsh infer`: the 94 % intervals of the free
+    parameters contain the values the curves were made with."""
+    from pipeline.calibration.infer import run_job
+    from pipeline.calibration.job import load_job
+
+    truth = {"phi_c": 31.0, "h_s": 2.5e9, "n": 0.3, "e_d0": 0.65, "e_c0": 1.0,
+             "e_i0": 1.15, "alpha": 0.2, "beta": 1.2}
+    (tmp_path / "p.json").write_text(json.dumps(truth))
+    scenes = []
+    for p0, e0 in ((100.0, 0.70), (300.0, 0.85)):
+        f = tmp_path / f"d{int(p0)}.json"
+        f.write_text(json.dumps({"kind": "drained_triaxial", "p0_kpa": p0, "e0": e0,
+                                 "eps_a_max": 0.2, "n": 41}))
+        scenes.append(str(f))
+    rc = main(["synth", "--model", "hypoplastic", "--params", str(tmp_path / "p.json"),
+               "--scene", *scenes, "--out", str(tmp_path / "syn"), "--free", "phi_c,h_s,beta",
+               "--noise-q-kpa", "3", "--noise-v", "5e-4"])
+    assert rc == 0
+    job = load_job(tmp_path / "syn" / "job.toml", output=tmp_path / "run")
+    job.sampler.update(warmup=200, samples=200, map_starts=8, map_steps=50)
+    run_job(job, progress=False)
+    fitted = json.loads((tmp_path / "run" / "params_fitted.json").read_text())["parameters"]
+    for name in ("phi_c", "h_s", "beta"):
+        lo, hi = fitted[name]["hdi94"]
+        assert lo <= truth[name] <= hi, (name, lo, hi)
+    assert fitted["phi_c"]["hdi94"][1] - fitted["phi_c"]["hdi94"][0] < 2.0  # informative

@@ -46,15 +46,14 @@ def make_synthetic(params_path, scene_paths, out_dir, noise_q_kpa=3.0, noise_v=5
             f"p0_kpa = {float(scene.p0) / 1e3!r}\ne0 = {float(scene.e0)!r}\n"
             f"rho_s = {float(scene.rho_s)!r}\n"
             f"axial_rate = {abs(float(scene.v_prescribed[1]))!r}\nstrain = \"natural\"\n")
-    truth_params = {k: v for k, v in params.to_dict().items()
-                    if cap or k not in ("k1", "k2", "k3", "Delta1")}
+    cap_names = ("k1", "k2", "k3", "Delta1")
+    truth_params = {k: v for k, v in params.to_dict().items() if cap or k not in cap_names}
     truth = {"parameters": truth_params, "cap_C_used": cap,
              "noise": {"q_kpa": noise_q_kpa, "eps_v": noise_v},
              "seed": seed, "model": model, "noise_model": __doc__.split("Noise: ")[1].split(
                  "\n\n")[0].replace("\n", " ")}
     atomic_write(out / "truth.json", lambda tmp: tmp.write_text(json.dumps(truth, indent=2)))
-    fixed = {k: v for k, v in params.to_dict().items()
-             if k not in free and k not in ("k1", "k2", "k3", "Delta1")}
+    fixed = {k: v for k, v in params.to_dict().items() if k not in free and k not in cap_names}
     fixed_toml = "\n".join(f"{k} = {v!r}" for k, v in fixed.items())
     job = (f'[job]\nname = "{out.name}"\nmodel = "{model}"\noutput = "runs/{out.name}"\n'
            f"points = 41\n\n" + "\n".join(tests) +
