@@ -247,6 +247,34 @@ def merge_comparison(old: pd.DataFrame, new: pd.DataFrame, dest: Path) -> pd.Dat
     return pd.DataFrame(out)
 
 
+def by_test(dest: Path) -> pd.DataFrame:
+    """Per set and test: each model's stress RMSE relative to the test's peak measured
+    stress (from the jobs' `metrics.csv`), side by side, with the best model named."""
+    frames = []
+    for job, (set_name, model) in JOBS.items():
+        f = dest / job / "metrics.csv"
+        if f.is_file():
+            m = pd.read_csv(f)[["test", "kind", "role", "p0_kpa", "e0", "stress_rel_rmse"]]
+            frames.append(m.assign(set=set_name, model=model))
+    if not frames:
+        return pd.DataFrame()
+    long = pd.concat(frames, ignore_index=True)
+    wide = long.pivot_table(index=["set", "test", "kind", "role", "p0_kpa", "e0"],
+                            columns="model", values="stress_rel_rmse").reset_index()
+    models_ = [m for m in ("seed", "alpha1", "hypoplastic") if m in wide.columns]
+    wide["best"] = wide[models_].idxmin(axis=1)
+    order = {s: i for i, s in enumerate(SETS)}
+
+    def key(c: pd.Series) -> pd.Series:
+        if c.name == "set":
+            return c.map(order)
+        if c.name == "test":  # TMD2 before TMD12
+            return c.map(lambda t: (t.rstrip("0123456789"), int(t[len(t.rstrip("0123456789")):])))
+        return c
+
+    return wide.sort_values(["set", "role", "test"], key=key).reset_index(drop=True)
+
+
 def _fmt(x, spec: str = ".3g") -> str:
     """A number for a table cell: '-' for missing, 'inf' spelled out."""
     if x is None or (isinstance(x, float) and np.isnan(x)):
@@ -344,7 +372,8 @@ def index_html(rows: pd.DataFrame, cmp: pd.DataFrame) -> str:
             "without a good fit. What this means and what is missing: "
             "<a href='README.md'>README.md</a>.</p>"
             f"<h2>Jobs</h2>{parts}"
-            "<h2>All numbers</h2><p>jobs.csv:</p>"
+            "<h2>All numbers</h2><p><a href='by_test.csv'>by_test.csv</a>: every model's "
+            "stress RMSE / peak per test, side by side. jobs.csv:</p>"
             f"{table(rows, 'wide')}<p>comparison.csv (PSIS-LOO, az.compare):</p>"
             f"{table(cmp, 'wide') if len(cmp) else '<p>fewer than two variants run</p>'}"
             "</body></html>")
@@ -402,5 +431,8 @@ def run(out: str | Path | None = None, only: list[str] | None = None, reuse: boo
     atomic_write(dest / "jobs.csv", lambda t: table.to_csv(t, index=False))
     atomic_write(dest / "comparison.csv", lambda t: cmp.to_csv(t, index=False))
     atomic_write(dest / "index.html", lambda t: t.write_text(index_html(table, cmp)))
+    tests = by_test(dest)
+    atomic_write(dest / "by_test.csv", lambda t: tests.to_csv(t, index=False,
+                                                             float_format="%.4g"))
     print(f"  wrote {dest}/index.html, jobs.csv, comparison.csv and one folder per job")
     return 0
