@@ -1,7 +1,9 @@
 """One driver for every scene: `simulate(params, scene, solver) -> Result`.
 
-The state is `(u_r, u_a, rho, eps_r, eps_a[, T_g])`: principal elastic strains, density,
-total (natural) strains `int v dt` and, when the scene keeps it, the granular temperature.
+The GSH state is `(u_r, u_a, rho, eps_r, eps_a[, T_g])`: principal elastic strains,
+density, total (natural) strains `int v dt` and, when the scene keeps it, the granular
+temperature; a hypoplastic scene's is `(sigma_r, sigma_a, e, eps_r, eps_a)`. Both go
+through the same mixed control (`control.solve_mixed`) and time stepping.
 It is integrated with diffrax in units of its initial scale, so that one relative
 tolerance means the same for every component. Nothing here raises inside `jit`: the
 `Result` carries a `Status` and the first output index at which it applies.
