@@ -424,6 +424,11 @@ def run(out: str | Path | None = None, only: list[str] | None = None, reuse: boo
         table = table.sort_values("order").drop(columns="order").reset_index(drop=True)
         old_cmp = pd.read_csv(dest / "comparison.csv") if (dest / "comparison.csv").is_file() \
             else pd.DataFrame()
+        # az.compare rounds its table (two significant figures); jobs.csv has the full ELPD
+        full = table.set_index(["set", "model"])[["elpd_loo", "elpd_loo_se"]]
+        for i, r in old_cmp.iterrows():
+            if (r.set, r.model) in full.index:
+                old_cmp.loc[i, ["elpd_loo", "se"]] = full.loc[(r.set, r.model)].to_numpy()
         new_cmp = cmp if len(cmp) else pd.DataFrame(
             [{"set": r["set"], "model": r["model"], "elpd_loo": r["elpd_loo"],
               "se": r["elpd_loo_se"], "p_loo": r["p_loo"]} for r in rows if "elpd_loo" in r])
