@@ -275,6 +275,44 @@ def by_test(dest: Path) -> pd.DataFrame:
     return wide.sort_values(["set", "role", "test"], key=key).reset_index(drop=True)
 
 
+def median_checks(dest: Path) -> pd.DataFrame:
+    """Per job in `dest` and test: the posterior-median curve's end volumetric strain
+    against the measured one (drained: is the sign right, contraction against dilation?)
+    and its peak `|q|` relative to the measured peak (drained and undrained)."""
+    import models
+    from models import families
+    from pipeline.calibration.infer import build_problem, scene_of_test
+    from pipeline.calibration.job import load_job
+
+    rows = []
+    for name, (set_name, model) in JOBS.items():
+        f = dest / name / "params_fitted.json"
+        if set_name not in ("drained", "undrained") or not f.is_file():
+            continue
+        fit = json.loads(f.read_text())
+        values = {**fit.get("fixed", {}), **{k: v["median"] for k, v in fit["parameters"].items()}}
+        params = families.make(model, {k: v for k, v in values.items()
+                                       if k in families.registry(model)})
+        job = load_job(JOBS_DIR / name / "job.toml")
+        prob = build_problem(job)
+        for t in (*job.tests, *job.holdout):
+            scene, _, r = scene_of_test(job, t, prob.base, prob.spec)
+            res = models.simulate(params, scene)
+            k = int(res.fail_index)
+            row = {"job": name, "set": set_name, "model": model, "test": t.name,
+                   "role": "fit" if t in job.tests else "held out",
+                   "direction": t.direction, "complete": k == scene.n}
+            if k > 1:
+                q = np.abs(np.asarray(res.q[:k])) / 1e3
+                row["peak_q_rel_error"] = float(q.max() / np.abs(r.q_kpa).max() - 1)
+                if set_name == "drained":
+                    ev_m, ev_d = float(res.eps_v[k - 1]), float(r.eps_v.iloc[-1])
+                    row.update(eps_v_end_measured=ev_d, eps_v_end_model=ev_m,
+                               eps_v_end_sign_right=bool(np.sign(ev_m) == np.sign(ev_d)))
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def _fmt(x, spec: str = ".3g") -> str:
     """A number for a table cell: '-' for missing, 'inf' spelled out."""
     if x is None or (isinstance(x, float) and np.isnan(x)):
@@ -436,6 +474,9 @@ def run(out: str | Path | None = None, only: list[str] | None = None, reuse: boo
     atomic_write(dest / "jobs.csv", lambda t: table.to_csv(t, index=False))
     atomic_write(dest / "comparison.csv", lambda t: cmp.to_csv(t, index=False))
     atomic_write(dest / "index.html", lambda t: t.write_text(index_html(table, cmp)))
+    checks = median_checks(dest)
+    atomic_write(dest / "median_checks.csv", lambda t: checks.to_csv(t, index=False,
+                                                                     float_format="%.4g"))
     tests = by_test(dest)
     atomic_write(dest / "by_test.csv", lambda t: tests.to_csv(t, index=False,
                                                              float_format="%.4g"))
