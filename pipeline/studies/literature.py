@@ -231,7 +231,9 @@ def merge_comparison(old: pd.DataFrame, new: pd.DataFrame, dest: Path) -> pd.Dat
             new.set_index(["set", "model"]).index)]
     both = pd.concat([old, new], ignore_index=True)
     out = []
-    for set_name, g in both.groupby("set", sort=False):
+    order = {s: i for i, s in enumerate(SETS)}
+    for _, g in sorted(both.groupby("set", sort=False), key=lambda x: order.get(x[0], 99)):
+        set_name = g.set.iloc[0]
         g = g.sort_values("elpd_loo", ascending=False).reset_index(drop=True)
         best = g.iloc[0]
         pw = {}
@@ -462,14 +464,18 @@ def run(out: str | Path | None = None, only: list[str] | None = None, reuse: boo
         table = table.sort_values("order").drop(columns="order").reset_index(drop=True)
         old_cmp = pd.read_csv(dest / "comparison.csv") if (dest / "comparison.csv").is_file() \
             else pd.DataFrame()
+        # jobs of a set run alone now have no az.compare row: their own ELPD stands in
+        have = set(zip(cmp.set, cmp.model, strict=True)) if len(cmp) else set()
+        alone = pd.DataFrame([{"set": r["set"], "model": r["model"], "elpd_loo": r["elpd_loo"],
+                               "se": r["elpd_loo_se"], "p_loo": r["p_loo"]} for r in rows
+                              if "elpd_loo" in r and (r["set"], r["model"]) not in have])
+        new_cmp = pd.concat([cmp, alone], ignore_index=True)
         # az.compare rounds its table (two significant figures); jobs.csv has the full ELPD
         full = table.set_index(["set", "model"])[["elpd_loo", "elpd_loo_se"]]
-        for i, r in old_cmp.iterrows():
-            if (r.set, r.model) in full.index:
-                old_cmp.loc[i, ["elpd_loo", "se"]] = full.loc[(r.set, r.model)].to_numpy()
-        new_cmp = cmp if len(cmp) else pd.DataFrame(
-            [{"set": r["set"], "model": r["model"], "elpd_loo": r["elpd_loo"],
-              "se": r["elpd_loo_se"], "p_loo": r["p_loo"]} for r in rows if "elpd_loo" in r])
+        for frame in (old_cmp, new_cmp):
+            for i, r in frame.iterrows():
+                if (r.set, r.model) in full.index:
+                    frame.loc[i, ["elpd_loo", "se"]] = full.loc[(r.set, r.model)].to_numpy()
         cmp = merge_comparison(old_cmp, new_cmp, dest)
     atomic_write(dest / "jobs.csv", lambda t: table.to_csv(t, index=False))
     atomic_write(dest / "comparison.csv", lambda t: cmp.to_csv(t, index=False))
