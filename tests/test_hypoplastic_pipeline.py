@@ -180,3 +180,21 @@ def test_synthetic_hypoplastic_calibration_recovers_the_truth(tmp_path):
         lo, hi = fitted[name]["hdi94"]
         assert lo <= truth[name] <= hi, (name, lo, hi)
     assert fitted["phi_c"]["hdi94"][1] - fitted["phi_c"]["hdi94"][0] < 2.0  # informative
+
+
+def test_fig2_loop_shape_tells_the_patterns_apart():
+    """0 reversals of e per cycle for a sawtooth (monotonic compaction), 2 for a coil,
+    4 for a butterfly (two lobes per cycle)."""
+    from pipeline.studies import seed
+
+    t = np.linspace(0, 2 / seed.FREQUENCY, 401)
+    w = 2 * np.pi * seed.FREQUENCY * t
+    base = {"t_s": t, "eps_q_scaled": np.sin(w), "eps_1": -1e-6 * t, "eps_3": 2e-6 * t}
+    shapes = {
+        "sawtooth": -1e-6 * t - 1e-7 * np.abs(np.sin(w)),
+        "coil": -1e-6 * t + 1e-5 * np.cos(w + 0.3),  # extremes inside the cycle
+        "butterfly": -1e-7 * t + 1e-5 * np.cos(2 * w + 0.3),
+    }
+    turns = {k: seed.loop_shape(pd.DataFrame({**base, "e_minus_e0": v}))["e_turns_per_cycle"]
+             for k, v in shapes.items()}
+    assert turns == {"sawtooth": 0, "coil": 2, "butterfly": 4}
