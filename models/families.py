@@ -39,8 +39,3 @@ def make(model: str, values: Mapping[str, float] | None = None):
     """The parameter container of `model` (`Params` or `HypoParams`) from canonical names,
     defaults for the rest; `ParamError` names a bad value."""
     return hypoplastic.make_hypo_params(values) if is_hypoplastic(model) else make_params(values)
-
-
-def field_of(model: str, key: str) -> str:
-    """Canonical key -> the container's field name (GSH's `lambda` is `lambda_`)."""
-    return key if is_hypoplastic(model) else ("lambda_" if key == "lambda" else key)

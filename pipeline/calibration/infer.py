@@ -50,12 +50,13 @@ class Problem:
 
 
 def build_problem(job: Job) -> Problem:
+    from functools import partial
+
     from models import families
     from models.likelihood import CHANNELS, OBSERVED, ModelSpec, Prior, stack_scenes, to_coordinate
     from models.params import ParamError
 
-    def make_params(values):
-        return families.make(job.model, values)
+    make_params = partial(families.make, job.model)
 
     if job.model == "seed" and job.fixed.get("alpha1", 0.0) != 0.0:
         raise UserError(f"{job.path}: 'alpha1' is used only by the model 'alpha1'")

@@ -116,3 +116,19 @@ def aggregate(metrics: pd.DataFrame) -> dict:
         else np.nan
     out["heldout_failed_share"] = float(held.failed_share.mean()) if len(held) else np.nan
     return out
+
+
+def point_curves(job, values: dict[str, float]):
+    """For every test of `job` (fitted, then held out): `(test, role, scene, data, res)`,
+    the curve of the one parameter set `values` (canonical names; the rest as the job
+    fixes them) and the test's data resampled to the job's points."""
+    import models
+    from models import families
+    from pipeline.calibration.infer import build_problem, scene_of_test
+
+    prob = build_problem(job)
+    params = families.make(job.model, {**prob.base.to_dict(), **values})
+    for t in (*job.tests, *job.holdout):
+        scene, _, data = scene_of_test(job, t, prob.base, prob.spec)
+        yield t, "fit" if t in job.tests else "held out", scene, data, models.simulate(
+            params, scene)

@@ -108,20 +108,14 @@ def read_best_fit(log: str) -> dict[str, float]:
 
 def score(job, values: dict[str, float]) -> pd.DataFrame:
     """q RMSE / peak measured q of the curve of `values` for every test of the job."""
-    import models
-    from models.hypoplastic import make_hypo_params
-    from pipeline.calibration.infer import build_problem, scene_of_test
+    from pipeline.calibration.predict import point_curves
 
-    prob = build_problem(job)
-    hp = make_hypo_params(values)
     rows = []
-    for t in (*job.tests, *job.holdout):
-        scene, _, r = scene_of_test(job, t, prob.base, prob.spec)
-        res = models.simulate(hp, scene)
+    for t, role, _, r, res in point_curves(job, values):
         ok = int(res.status) == 0
         q = np.asarray(res.q) / 1e3
         rmse = float(np.sqrt(np.mean((q - r.q_kpa.to_numpy()) ** 2))) if ok else math.inf
-        rows.append({"test": t.name, "role": "fit" if t in job.tests else "held out",
+        rows.append({"test": t.name, "role": role,
                      "q_rel_rmse": rmse / float(np.max(np.abs(r.q_kpa)))})
     return pd.DataFrame(rows)
 

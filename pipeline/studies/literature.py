@@ -281,10 +281,8 @@ def median_checks(dest: Path) -> pd.DataFrame:
     """Per job in `dest` and test: the posterior-median curve's end volumetric strain
     against the measured one (drained: is the sign right, contraction against dilation?)
     and its peak `|q|` relative to the measured peak (drained and undrained)."""
-    import models
-    from models import families
-    from pipeline.calibration.infer import build_problem, scene_of_test
     from pipeline.calibration.job import load_job
+    from pipeline.calibration.predict import point_curves
 
     rows = []
     for name, (set_name, model) in JOBS.items():
@@ -293,17 +291,11 @@ def median_checks(dest: Path) -> pd.DataFrame:
             continue
         fit = json.loads(f.read_text())
         values = {**fit.get("fixed", {}), **{k: v["median"] for k, v in fit["parameters"].items()}}
-        params = families.make(model, {k: v for k, v in values.items()
-                                       if k in families.registry(model)})
         job = load_job(JOBS_DIR / name / "job.toml")
-        prob = build_problem(job)
-        for t in (*job.tests, *job.holdout):
-            scene, _, r = scene_of_test(job, t, prob.base, prob.spec)
-            res = models.simulate(params, scene)
+        for t, role, scene, r, res in point_curves(job, values):
             k = int(res.fail_index)
             row = {"job": name, "set": set_name, "model": model, "test": t.name,
-                   "role": "fit" if t in job.tests else "held out",
-                   "direction": t.direction, "complete": k == scene.n}
+                   "role": role, "direction": t.direction, "complete": k == scene.n}
             if k > 1:
                 q = np.abs(np.asarray(res.q[:k])) / 1e3
                 row["peak_q_rel_error"] = float(q.max() / np.abs(r.q_kpa).max() - 1)

@@ -73,6 +73,7 @@ def gsh_elastic_state(p, sig2: np.ndarray, rho: float):
     import jax
     import jax.numpy as jnp
 
+    from models import energy
     from models.control import elastic_stress_part, solve2
     from models.scenes import expand, reduce
     from models.terms import Terms
@@ -82,7 +83,7 @@ def gsh_elastic_state(p, sig2: np.ndarray, rho: float):
     def f(u2):
         return reduce(elastic_stress_part(expand(u2), rho, p, terms)) - jnp.asarray(sig2)
 
-    B = float(p.B0) * float(__import__("models").energy.B1(rho, p))
+    B = float(p.B0) * float(energy.B1(rho, p))
     D0 = (float(np.mean(sig2)) / ((1 - float(p.alpha)) * B)) ** (2.0 / 3.0)
     u2 = jnp.array([-D0 / 3.0, -D0 / 3.0])
     for _ in range(50):
@@ -122,7 +123,7 @@ def response(model: str, params, sig2: np.ndarray, e: float,
                                          guess=guess)
             return v2, step
 
-    cold, warm = jax.jit(solve), jax.jit(solve)
+    solve = jax.jit(solve)  # with and without a guess: two programs, compiled once each
     out = np.full((len(thetas), 2), np.nan)
     v_ok = None
     # twice round: a direction whose Newton fails from the linear guess starts again from
@@ -131,9 +132,9 @@ def response(model: str, params, sig2: np.ndarray, e: float,
         if not np.isnan(out[i, 0]):
             continue
         scene = _stress_scene(model, sig2, e, _rate_of(thetas[i]))
-        v2, step = cold(scene)
+        v2, step = solve(scene)
         if float(step) >= 1e-8 and v_ok is not None:
-            v2, step = warm(scene, v_ok)
+            v2, step = solve(scene, v_ok)
         if float(step) < 1e-8:
             v_r, v_a = (float(x) for x in v2)
             out[i] = v_r - v_a, -(2 * v_r + v_a)  # at 1 kPa/s: per kPa
