@@ -5,8 +5,11 @@ The controlled stresses follow their program when (docs/physics.md)
     d/dt sigma^s_i(u, rho) = d/dt target_i + (target_i - sigma^s_i)/t_c,
 
 for each unknown direction `i`, with `sigma^s` the rate-free stress of n12 and `t_c` the
-drift-correction time. The Jacobian of `sigma^s` with respect to `(u, rho)` (the AD
-stiffness) is formed once per call; the condition is then cheap to evaluate for any `v`.
+drift-correction time. The Jacobian of `sigma^s` with respect to `(u, rho)` is formed
+once per call, in radial/axial components, from the stiffness that
+`energy.principal_response` assembles (and a forward derivative of the variant's stress);
+the condition is then a few multiplications for any `v` (no matrix products: under
+`vmap` those are slow on CPU).
 With `T_g` a state variable, `d_t u` and `d_t rho` are affine in `v`, so one Newton step
 is exact. With the stationary `T_g(v)` of n9 the condition is nonlinear (homogeneous of
 degree one in `v`): Newton from the elastic solution (`T_g = 0`). The iterations run
@@ -35,6 +38,28 @@ def elastic_stress_part(u: Array, rho: ArrayLike, p: Params, terms) -> Array:
     """`(1-alpha) pi_ij` plus the variant's stress: the part of n12 carried by `u`."""
     pi = energy.elastic_stress(u, rho, p, terms.cap)
     return (1.0 - p.alpha) * pi + get_variant(terms.model).stress(u, pi, p)
+
+
+def stress_part_jacobian(u: Array, rho: ArrayLike, p: Params,
+                         terms) -> tuple[Array, Array, Array]:
+    """`elastic_stress_part` in (radial, axial) components and its derivatives.
+
+    Returns `(sig2, K, k_rho)`: `K[:, j] = d sig2/d u2_j` (a radial strain acts on xx and
+    yy alike) and `k_rho = d sig2/d rho`. `d pi/du = -M` and `d pi/d rho` come from the
+    energy's invariant derivatives; the variant's stress is differentiated forward along
+    those three tangents.
+    """
+    r = energy.principal_response(u, rho, p, terms.cap)
+    stress = get_variant(terms.model).stress
+
+    def part(u_: Array, pi_: Array) -> Array:
+        return (1.0 - p.alpha) * pi_ + stress(u_, pi_, p)
+
+    du = jnp.array([[1.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    dpi = jnp.stack([-(r.M[0] + r.M[1]), -r.M[2], r.dpi_drho])
+    sig, tangent = jax.linearize(part, u, r.pi)
+    cols = jax.vmap(tangent)(du, dpi)  # row j: the derivative along tangent j, (3, 3)
+    return reduce(sig), jnp.stack([reduce(cols[0]), reduce(cols[1])], axis=1), reduce(cols[2])
 
 
 def solve2(J: Array, r: Array) -> Array:
@@ -72,8 +97,11 @@ def solve_mixed(
     with `T_g` a state) is solved by one step. `guess` (e.g. the previous step's
     solution) replaces the linear starting point; a warm start then takes
     `newton_iters - 1` (at least 2).
-    Returns `(v2, step)`: `step` is the size of the last Newton correction relative to
-    `|v|`, the convergence measure (0 up to round-off for an affine condition).
+    Returns `(v2, step, det)`: `step` is the size of the last Newton correction relative
+    to `|v|`, the convergence measure (0 up to round-off for an affine condition); `det`
+    the determinant of the control's Jacobian there (1 with no unknown rate). Its sign
+    is the material's: it passes through zero where the controlled stiffness goes
+    singular, at the convexity limit (yield), which the integrator reports as such.
     """
     v_known = scene.prescribed_rate(t)
     unknown = jnp.array(scene.unknown)
@@ -84,17 +112,19 @@ def solve_mixed(
         ctrl = dsig - target_rate - (target - sig) / scene.drift_time
         return jnp.where(unknown, ctrl, v2 - v_known)
 
-    def step(v2: Array, linear: bool) -> Array:
+    def step(v2: Array, linear: bool, with_det: bool = False):
         # J carries no gradient: at convergence (r = 0) the step's derivative is then
         # exactly the implicit-function one, -J^{-1} dr/dtheta, and the reverse pass does
         # not differentiate the Jacobian (second derivatives of the stiffness)
         r, J = _value_and_jacobian(lambda x: residual(x, linear), v2)
-        return v2 - solve2(jax.lax.stop_gradient(J), r)
+        J = jax.lax.stop_gradient(J)
+        v_next = v2 - solve2(J, r)
+        return (v_next, J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]) if with_det else v_next
 
     v2 = jnp.where(unknown, 0.0, v_known)
     if affine:
         v_prev = jax.lax.stop_gradient(step(v2, False))
-        v_new = step(v_prev, False)
+        v_new, det = step(v_prev, False, True)
     else:
         if guess is None:
             v2 = jax.lax.stop_gradient(step(v2, True))  # the linear law's solution
@@ -107,9 +137,9 @@ def solve_mixed(
             v2 = jax.lax.stop_gradient(
                 jax.lax.fori_loop(0, iters - 1, lambda _, x: step(x, False), v2))
         v_prev = v2
-        v_new = step(v2, False)
+        v_new, det = step(v2, False, True)
     scale = jnp.max(jnp.abs(v_new)) + 1e-300
-    return v_new, jnp.max(jnp.abs(v_new - v_prev)) / scale
+    return v_new, jnp.max(jnp.abs(v_new - v_prev)) / scale, det
 
 
 def solve_velocity(
@@ -124,28 +154,30 @@ def solve_velocity(
 ) -> tuple[Array, Array, Array]:
     """GSH's control: `solve_mixed` with the rate of `sigma^s(u, rho)` (module docstring).
 
-    Returns `(v2, T_g, step)`.
+    Returns `(v2, T_g, step, det)`.
     """
     terms = scene.terms
     if not any(scene.unknown):
         v2 = scene.prescribed_rate(t)
-        return v2, granular_temperature(expand(v2), T_g_state, p), jnp.zeros(())
+        return v2, granular_temperature(expand(v2), T_g_state, p), jnp.zeros(()), jnp.ones(())
     a = rates.effective_a(p, terms)
-    sig_e = elastic_stress_part(u, rho, p, terms)
-    J_u, J_rho = jax.jacfwd(elastic_stress_part, argnums=(0, 1))(u, rho, p, terms)
+    sig_e, K, k_rho = stress_part_jacobian(u, rho, p, terms)
 
-    def law(v2: Array, linear: bool) -> tuple[Array, Array]:
+    def stress_rate(v2: Array, T_g: ArrayLike) -> tuple[Array, Array]:
         v = expand(v2)
-        linear = linear and T_g_state is None
-        T_g = jnp.asarray(0.0) if linear else granular_temperature(v, T_g_state, p)
-        du = rates.elastic_strain_rate(u, v, T_g, p, terms)
+        du = reduce(rates.elastic_strain_rate(u, v, T_g, p, terms))
         drho = rates.density_rate(rho, v)
-        sig, dsig = sig_e, J_u @ du + J_rho * drho
+        sig, dsig = sig_e, K[:, 0] * du[0] + K[:, 1] * du[1] + k_rho * drho
         if terms.P_T:
             P_T, dPT_drho = jax.value_and_grad(energy.P_T, argnums=1)(T_g, rho, p, a)
             sig, dsig = sig + P_T, dsig + dPT_drho * drho
-        return reduce(sig), reduce(dsig)
+        return sig, dsig
 
-    v2, rel_step = solve_mixed(t, scene, law, newton_iters, guess,
-                               affine=T_g_state is not None)
-    return v2, granular_temperature(expand(v2), T_g_state, p), rel_step
+    def law(v2: Array, linear: bool) -> tuple[Array, Array]:
+        linear = linear and T_g_state is None
+        T_g = jnp.asarray(0.0) if linear else granular_temperature(expand(v2), T_g_state, p)
+        return stress_rate(v2, T_g)
+
+    v2, rel_step, det = solve_mixed(t, scene, law, newton_iters, guess,
+                                    affine=T_g_state is not None)
+    return v2, granular_temperature(expand(v2), T_g_state, p), rel_step, det

@@ -3,13 +3,22 @@
 `w1` (den2, den4, den5) is the elastic energy density of the elastic strain `u_ij`;
 `w2` (n4c) the granular part, carried by the granular entropy `s_g`. The elastic stress
 `pi_ij = -dw1/du_ij`, the stiffness `M_ijkl = d^2 w1/du_ij du_kl` and the pressure of
-agitated grains `P_T` (n4, den11) are derived here with `jax.grad` / `jax.hessian`; no
-stress formula is written by hand (the closed forms live in the tests).
+agitated grains `P_T` (n4, den11) are derived here by automatic differentiation; no
+stress formula of a particular energy is written by hand (the closed forms live in the
+tests).
+
+The integrator's hot path differentiates `w1` as a scalar function of its invariants
+`(Delta, u_s^2, rho)` only (`invariant_derivatives`: one gradient and one 3x3 Hessian)
+and assembles `pi` and the stiffness in principal axes by the chain rule
+(`principal_response`), instead of differentiating through the strain tensor. The full
+tensor forms (`w1`, `stiffness_mandel`) stay as the reference the tests compare with.
 
 Signs: GSH convention, `Delta = -u_ll > 0` in compression, `pi` positive in compression.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -34,7 +43,9 @@ def B1(rho: ArrayLike, p: Params) -> Array:
     den = p.rho_cp - rho
     ok = (num > 0) & (den > 0)
     ratio = jnp.where(ok, num / jnp.where(ok, den, 1.0), 1.0)
-    return jnp.where(ok, ratio**p.n_B, 0.0)
+    # exp(n log x) rather than x**n: its derivatives reuse the value (x**n's recompute a
+    # power each), which halves the transcendental work of the integrator's Hessian
+    return jnp.where(ok, jnp.exp(p.n_B * jnp.log(ratio)), 0.0)
 
 
 def C_factor(Delta: Array, us2: Array, rho: ArrayLike, p: Params) -> Array:
@@ -88,14 +99,68 @@ def w1_diag(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Ar
     return _w1_of_invariants(-tr, jnp.sum(dev * dev), rho, p, use_C)
 
 
+def invariant_derivatives(Delta: Array, us2: Array, rho: ArrayLike, p: Params,
+                          use_C: bool = False) -> tuple[Array, Array]:
+    """Gradient (3,) and Hessian (3, 3) of `w1(Delta, u_s^2, rho)` in its invariants.
+
+    The only derivatives of the energy the integrator takes: first and second order of
+    one scalar function of three scalars (forward over reverse mode).
+    """
+    x = jnp.stack([jnp.asarray(Delta, jnp.float64), jnp.asarray(us2, jnp.float64),
+                   jnp.asarray(rho, jnp.float64)])
+
+    def w(x: Array) -> Array:
+        return _w1_of_invariants(x[0], x[1], x[2], p, use_C)
+
+    grad = jax.grad(w)
+    return grad(x), jax.jacfwd(grad)(x)
+
+
+class ElasticResponse(NamedTuple):
+    """`pi`, the stiffness and the density derivative of `pi` at a principal strain."""
+
+    pi: Array  # principal elastic stresses pi_ii = -dw1/du_ii [Pa], (3,)
+    M: Array  # normal block of the stiffness M_iijj = d^2 w1/du_ii du_jj [Pa], (3, 3)
+    dpi_drho: Array  # d pi_ii / d rho at fixed u [Pa m^3/kg], (3,)
+    G: Array  # shear entries of the Mandel stiffness, 2 dw1/d(u_s^2) [Pa]
+
+
+def principal_response(u_diag: Array, rho: ArrayLike, p: Params,
+                       use_C: bool = False) -> ElasticResponse:
+    """`pi`, `M` and `d pi/d rho` from the invariant derivatives (n1, n2; den2).
+
+    With `Delta = -u_ll` and `u_s^2 = u*:u*`, `dDelta/du_ii = -1` and
+    `d(u_s^2)/du_ii = 2 u*_ii`, so (subscripts of `w` are derivatives)
+
+        pi_i   = w_D - 2 w_s u*_i
+        M_ij   = w_DD - 2 w_Ds (u*_i + u*_j) + 4 w_ss u*_i u*_j + 2 w_s (delta_ij - 1/3)
+        G      = 2 w_s        (the shear entries: off-diagonal strains enter only u_s^2)
+
+    valid for any isotropic energy of `(Delta, u_s^2, rho)`.
+    """
+    tr = jnp.sum(u_diag)
+    dev = u_diag - tr / 3.0
+    g, H = invariant_derivatives(-tr, jnp.sum(dev * dev), rho, p, use_C)
+    wD, ws = g[0], g[1]
+    pi = wD - 2.0 * ws * dev
+    outer = dev[:, None] + dev[None, :]
+    M = (H[0, 0] - 2.0 * H[0, 1] * outer + 4.0 * H[1, 1] * dev[:, None] * dev[None, :]
+         + 2.0 * ws * (jnp.eye(3) - 1.0 / 3.0))
+    return ElasticResponse(pi=pi, M=M, dpi_drho=H[0, 2] - 2.0 * H[1, 2] * dev, G=2.0 * ws)
+
+
 def elastic_stress(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
     """Principal elastic stresses `pi_ii = -dw1/du_ii` [Pa], shape (3,) (n1 and den2)."""
-    return -jax.grad(w1_diag)(u_diag, rho, p, use_C)
+    tr = jnp.sum(u_diag)
+    dev = u_diag - tr / 3.0
+    g = jax.grad(lambda x: _w1_of_invariants(x[0], x[1], rho, p, use_C))(
+        jnp.stack([-tr, jnp.sum(dev * dev)]))
+    return g[0] - 2.0 * g[1] * dev
 
 
 def stiffness(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
     """Principal block of the stiffness `M_iijj = d^2 w1/du_ii du_jj` [Pa], shape (3, 3) (n2)."""
-    return jax.hessian(w1_diag)(u_diag, rho, p, use_C)
+    return principal_response(u_diag, rho, p, use_C).M
 
 
 def _mandel_to_tensor(x: Array) -> Array:
@@ -129,6 +194,13 @@ def min_stiffness_eigenvalue(u: Array, rho: ArrayLike, p: Params, use_C: bool = 
     return jnp.linalg.eigvalsh(stiffness_mandel(u, rho, p, use_C))[0]
 
 
+def _det3(A: Array) -> Array:
+    """Determinant of a 3x3 matrix written out (no LU: cheap under `vmap`)."""
+    return (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
+            - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+            + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
+
+
 def _min_eig_sym3(A: Array) -> Array:
     """Smallest eigenvalue of a symmetric 3x3 matrix, closed form (trigonometric method)."""
     q = jnp.trace(A) / 3.0
@@ -137,7 +209,7 @@ def _min_eig_sym3(A: Array) -> Array:
     pp = jnp.sqrt(p2 / 6.0)
     iso = pp <= 1e-14 * jnp.abs(q)
     Bm = (A - q * jnp.eye(3, dtype=A.dtype)) / jnp.where(iso, 1.0, pp)
-    r = jnp.clip(jnp.linalg.det(Bm) / 2.0, -1.0, 1.0)
+    r = jnp.clip(_det3(Bm) / 2.0, -1.0, 1.0)
     phi = jnp.arccos(r) / 3.0
     return jnp.where(iso, q, q + 2.0 * pp * jnp.cos(phi + 2.0 * jnp.pi / 3.0))
 
@@ -147,11 +219,26 @@ def min_stiffness_eigenvalue_principal(u_diag: Array, rho: ArrayLike, p: Params,
     """`min_stiffness_eigenvalue` for a principal (diagonal) strain, without a 6x6 eigensolve.
 
     For an isotropic energy at a diagonal strain the Mandel stiffness is block diagonal: the
-    3x3 normal block and three uncoupled shear entries; the minimum over both is the full
-    minimum (checked against `min_stiffness_eigenvalue` in the tests).
+    3x3 normal block and three uncoupled shear entries `G`; the minimum over both is the
+    full minimum (checked against `min_stiffness_eigenvalue` in the tests).
     """
-    H = stiffness_mandel(diag_tensor(u_diag), rho, p, use_C)
-    return jnp.minimum(_min_eig_sym3(H[:3, :3]), jnp.min(jnp.diagonal(H)[3:]))
+    return min_eigenvalue(principal_response(u_diag, rho, p, use_C))
+
+
+def min_eigenvalue(r: ElasticResponse) -> Array:
+    """Smallest eigenvalue of the stiffness assembled in `r` (see `principal_response`)."""
+    return jnp.minimum(_min_eig_sym3(r.M), r.G)
+
+
+def min_eigenvalue_axisymmetric(r: ElasticResponse) -> Array:
+    """`min_eigenvalue` when `u_xx = u_yy` (every triaxial state): the normal block then
+    has the eigenvalue `M_xx - M_xy = G` along `(1, -1, 0)` and those of the 2x2 block on
+    `((1, 1, 0)/sqrt2, (0, 0, 1))`; a square root instead of the cubic's arccos, which
+    loses digits near a double root."""
+    a, c = r.M[0, 0] + r.M[0, 1], r.M[2, 2]
+    b = _SQRT2 * r.M[0, 2]
+    lam = 0.5 * (a + c) - jnp.sqrt(0.25 * (a - c) ** 2 + b * b)
+    return jnp.minimum(lam, r.G)
 
 
 def rho_b(rho: ArrayLike, p: Params, a: ArrayLike) -> Array:

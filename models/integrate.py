@@ -52,7 +52,7 @@ class SolverConfig:
     atol: float = 1e-9
     substeps: int = 1
     max_steps: int = 100_000
-    newton_iters: int = 4
+    newton_iters: int | None = None  # None: the law's own (NEWTON_ITERS)
 
     def __post_init__(self) -> None:
         if self.name not in SOLVERS:
@@ -60,7 +60,7 @@ class SolverConfig:
         traced = not isinstance(self.rtol, int | float)  # a tolerance sweep passes arrays
         if not traced and not (0 < self.rtol < 1 and self.atol > 0):
             raise ValueError("rtol must be in (0, 1) and atol positive")
-        if self.substeps < 1 or self.newton_iters < 1:
+        if self.substeps < 1 or (self.newton_iters is not None and self.newton_iters < 1):
             raise ValueError("substeps and newton_iters must be at least 1")
 
     def with_rtol(self, rtol) -> SolverConfig:
@@ -75,6 +75,19 @@ class SolverConfig:
     @property
     def implicit(self) -> bool:
         return self.name.startswith("kvaerno")
+
+
+# Newton iterations of the control per solve: GSH's condition is smooth; hypoplasticity's
+# `|D|` term has a kink at the isotropic start, where 4 iterations from the previous stage
+# left the last correction at 3e-2 of `|v|` in drained extension (6 converge, measured)
+NEWTON_ITERS = {"gsh": 4, "hypoplastic": 6}
+
+
+def newton_iters(solver: SolverConfig, scene: Scene) -> int:
+    """The solver's Newton iterations, or the scene's law's default."""
+    if solver.newton_iters is not None:
+        return solver.newton_iters
+    return NEWTON_ITERS["hypoplastic" if scene.terms.hypoplastic else "gsh"]
 
 
 MAX_STRAIN_STEP = 2e-3  # rk4 step in strain: q within ~2e-5 of a tight solution (bench forward)
@@ -112,7 +125,10 @@ class Result(eqx.Module):
 
     `status` is the first failure met (`Status.OK` if none) and `fail_index` the first
     output index that is not valid (`n` if all are); values from there on are not to be
-    used. `valid` is the mask of usable points.
+    used. `valid` is the mask of usable points. `fail_t` and `fail_eps_a` say where the
+    failure happened (NaN if the curve is complete): the last valid state before it when
+    the solver met it between output points (a singular control, non-finite rates), else
+    the first flagged output point; the state is held there, so the arrays stay finite.
     """
 
     t: Array
@@ -127,17 +143,12 @@ class Result(eqx.Module):
     min_eig: Array  # smallest eigenvalue of the stiffness [Pa] (convexity)
     status: Array
     fail_index: Array
+    fail_t: Array  # [s]
+    fail_eps_a: Array  # axial natural strain where it failed
 
     @property
     def valid(self) -> Array:
         return jnp.arange(self.t.shape[-1]) < self.fail_index[..., None]
-
-    @property
-    def fail_eps_a(self) -> Array:
-        """Axial strain at the first invalid point (NaN if the curve is complete)."""
-        i = jnp.minimum(self.fail_index, self.t.shape[-1] - 1)
-        return jnp.where(self.fail_index < self.t.shape[-1],
-                         jnp.take_along_axis(self.eps_a, i[..., None], -1)[..., 0], jnp.nan)
 
 
 def initial_Delta(p: Params, scene: Scene, iters: int = 5) -> Array:
@@ -171,25 +182,27 @@ def _unpack(y: Array, dynamic: bool):
 
 
 def _rates(t, y, p: Params, scene: Scene, solver: SolverConfig, guess=None):
-    """State rates and the control's solution `(v2, T_g, rel_step)` at `(t, y)`."""
+    """State rates and the control's solution `(v2, T_g, rel_step, det)` at `(t, y)`."""
     u, rho, T_g = _unpack(y, scene.terms.dynamic)
-    v2, T_used, rel_step = solve_velocity(t, u, rho, T_g, p, scene, solver.newton_iters, guess)
+    v2, T_used, rel_step, det = solve_velocity(t, u, rho, T_g, p, scene,
+                                               newton_iters(solver, scene), guess)
     v = expand(v2)
     du = rates.elastic_strain_rate(u, v, T_used, p, scene.terms)
     parts = [reduce(du), rates.density_rate(rho, v)[None], v2]
     if scene.terms.dynamic:
         parts.append(rates.Tg_rate(T_g, rho, v, p, scene.terms)[None])
-    return jnp.concatenate(parts), (v2, T_used, rel_step)
+    return jnp.concatenate(parts), (v2, T_used, rel_step, det)
 
 
 def _observe(y, control, p: Params, scene: Scene):
     """Outputs and failure flags at one saved state, given the control's solution there."""
-    v2, T_used, rel_step = control
+    v2, T_used, rel_step, _ = control
     u, rho, _ = _unpack(y, scene.terms.dynamic)
     sig = rates.stress(u, rho, T_used, expand(v2), p, scene.terms)
     s_r, s_a = sig[0], sig[2]
     Delta, us2 = energy.invariants(jnp.diag(u))
-    min_eig = energy.min_stiffness_eigenvalue_principal(u, rho, p, scene.terms.cap)
+    min_eig = energy.min_eigenvalue_axisymmetric(
+        energy.principal_response(u, rho, p, scene.terms.cap))
     out = dict(
         eps_a=-y[4], eps_v=jnp.log(rho / scene.rho0), q=s_a - s_r, p=(s_a + 2.0 * s_r) / 3.0,
         e=scene.rho_s / rho - 1.0, T_g=T_used, Delta=Delta, u_s=jnp.sqrt(us2), min_eig=min_eig,
@@ -199,28 +212,33 @@ def _observe(y, control, p: Params, scene: Scene):
     # compaction (e.g. by many cycles) drives rho to rho_cp asymptotically; B(rho) diverges
     # there and the state turned non-finite at ~1e-11 (gsh bench stability, cycles_1000)
     packed = rho >= p.rho_cp * (1.0 - CLOSE_PACKING_TOL)
-    flags = jnp.stack([packed, ~finite, ~contact, min_eig <= 0, rel_step > 1e-6])
+    # between rho*_lp and rho_lp B1 is defined but w1 is not jointly convex in (rho, Delta)
+    loose = contact & (rho < p.rho_lp)
+    flags = jnp.stack([packed, ~finite, ~contact, min_eig <= 0, rel_step > CONTROL_TOL, loose])
     return out, flags
 
 
-def _initial(p, scene: Scene) -> tuple[Array, Array]:
-    """Initial state and the scale of each component (so that `rtol` is meaningful for
-    each): GSH's strains by `Delta0` (elastic) and by the largest total strain, `T_g` by
-    its stationary value at the loading rate; hypoplasticity's stresses by `p0`."""
+def _initial(p, scene: Scene) -> tuple[Array, Array, Array]:
+    """Initial state, the scale of each component (so that `rtol` is meaningful for
+    each: GSH's strains by `Delta0` (elastic) and by the largest total strain, `T_g` by
+    its stationary value at the loading rate; hypoplasticity's stresses by `p0`), and
+    whether the state was found (GSH: `sigma^s(u0) = p0` to 1e-8)."""
     vmag = jnp.max(jnp.abs(scene.v_prescribed)) + scene.program.omega * 1e-3
     eps_scale = jnp.maximum(vmag * scene.t_end, 1e-3)
     if scene.terms.hypoplastic:
         y0 = jnp.stack([scene.p0, scene.p0, scene.e0, 0.0, 0.0]).astype(jnp.float64)
         scale = jnp.stack([scene.p0, scene.p0, 1.0 + scene.e0, eps_scale, eps_scale])
-        return y0, jax.lax.stop_gradient(scale)
+        return y0, jax.lax.stop_gradient(scale), jnp.asarray(True)
     dyn = scene.terms.dynamic
     D0 = initial_Delta(p, scene)
+    s0 = rates.static_stress(-D0 / 3.0 * jnp.ones(3), scene.rho0, scene.Tg0, p, scene.terms)
+    found = jnp.abs(jnp.mean(s0) / scene.p0 - 1.0) <= 1e-8
     y0 = [-D0 / 3.0, -D0 / 3.0, scene.rho0, 0.0, 0.0] + ([scene.Tg0] if dyn else [])
     y0 = jnp.stack([jnp.asarray(x, jnp.float64) for x in y0])
     scale = [D0, D0, scene.rho0, eps_scale, eps_scale]
     if dyn:
         scale.append(jnp.maximum(Tg_stationary(jnp.array([0.0, 0.0, vmag]), p), 1e-30))
-    return y0, jax.lax.stop_gradient(jnp.stack(scale))
+    return y0, jax.lax.stop_gradient(jnp.stack(scale)), found
 
 
 def _hypo_rates(t, y, hp, scene: Scene, solver: SolverConfig, guess=None):
@@ -231,19 +249,19 @@ def _hypo_rates(t, y, hp, scene: Scene, solver: SolverConfig, guess=None):
         return y[0:2], reduce(hypoplastic.stress_rate(sigma, e, expand(v2), hp, linear))
 
     if any(scene.unknown):
-        v2, rel_step = solve_mixed(t, scene, law, solver.newton_iters, guess)
+        v2, rel_step, det = solve_mixed(t, scene, law, newton_iters(solver, scene), guess)
     else:
-        v2, rel_step = scene.prescribed_rate(t), jnp.zeros(())
+        v2, rel_step, det = scene.prescribed_rate(t), jnp.zeros(()), jnp.ones(())
     v = expand(v2)
     dy = jnp.concatenate([reduce(hypoplastic.stress_rate(sigma, e, v, hp)),
                           hypoplastic.void_ratio_rate(e, v)[None], v2])
-    return dy, (v2, jnp.zeros(()), rel_step)
+    return dy, (v2, jnp.zeros(()), rel_step, det)
 
 
 def _hypo_observe(y, control, hp, scene: Scene):
     """Outputs and failure flags of a hypoplastic state (GSH's `T_g`, `Delta`, `u_s`,
     `min_eig` are 0: the model has none)."""
-    _, _, rel_step = control
+    rel_step = control[2]
     s_r, s_a, e = y[0], y[1], y[2]
     p_mean = (s_a + 2.0 * s_r) / 3.0
     _, _, e_d = hypoplastic.limit_void_ratios(p_mean, hp)
@@ -254,23 +272,39 @@ def _hypo_observe(y, control, hp, scene: Scene):
     # tension, or a void ratio below the densest e_d(p) where f_d is undefined
     contact = (s_r > 0) & (s_a > 0)
     packed = e <= e_d
-    flags = jnp.stack([packed, ~finite, ~contact, jnp.asarray(False), rel_step > 1e-6])
+    no = jnp.asarray(False)
+    flags = jnp.stack([packed, ~finite, ~contact, no, rel_step > CONTROL_TOL, no])
     return out, flags
 
 
 CLOSE_PACKING_TOL = 1e-10
+CONTROL_TOL = 1e-6  # the control's last Newton correction relative to |v| (solve_mixed)
 _FLAG_STATUS = (Status.CLOSE_PACKING, Status.NONFINITE, Status.LOST_CONTACT, Status.YIELD,
-                Status.CONTROL)
+                Status.CONTROL, Status.LOOSE)
 _HYPO_FLAG_STATUS = (Status.DENSEST, *_FLAG_STATUS[1:])
 
 
-def _rk4_scan(field, z0: Array, ts: Array, substeps: int):
-    """Classical RK4 on the output grid; returns states and control solutions at `ts`.
+def _stage_failure(dy: Array, control, det0: Array, singular_status: int) -> Array:
+    """Status of one evaluation of the rates: the control's Jacobian changed sign (or
+    vanished: the controlled stiffness went singular), the rates are not finite, or the
+    control did not converge; `Status.OK` otherwise."""
+    rel_step, det = control[2], control[3]
+    return jnp.where(~(det * det0 > 0), singular_status,
+                     jnp.where(~jnp.all(jnp.isfinite(dy)), Status.NONFINITE,
+                               jnp.where(rel_step > CONTROL_TOL, Status.CONTROL, Status.OK)))
+
+
+def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
+    """Classical RK4 on the output grid; returns states and control solutions at `ts`,
+    and the first failure met at any stage: `(status, time)`, `(OK, inf)` if none.
 
     The first stage of each interval is evaluated at an output time, so its control
     solution is the one reported there; each stage warm-starts the Newton iteration. One
     RK4 step appears once in the program (the substeps loop over it), which keeps the
-    compiled gradient small.
+    compiled gradient small. Every stage's control is checked (`_stage_failure`); from
+    the first failing step on the state is held at its last valid value (so no NaN
+    reaches the outputs or the gradient) and the failure's time is the start of that
+    step, where the state is still valid.
     """
     h = (ts[1] - ts[0]) / substeps
 
@@ -280,36 +314,46 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int):
     tc = jnp.array([1e-9, 0.5, 0.5, 1.0 - 1e-9])
     w = jnp.array([1.0, 2.0, 2.0, 1.0]) / 6.0  # ... and weights
 
+    _, aux0 = field(ts[0], z0, None)
+    det0 = aux0[3]
+
     def rk4_step(z, guess, t, aux):
         def stage(i, carry):  # the stages in a loop: the field appears once in the program
-            k, acc, guess, aux = carry
+            k, acc, guess, aux, code = carry
             k, a = field(t + tc[i] * h, z + c[i] * h * k, guess)
             aux = jax.tree.map(lambda new, old: jnp.where(i == 0, new, old), a, aux)
-            return k, acc + w[i] * k, a[0], aux
+            code = jnp.where(code == Status.OK, _stage_failure(k, a, det0, singular_status),
+                             code)
+            return k, acc + w[i] * k, a[0], aux, code
 
-        _, acc, guess, aux = jax.lax.fori_loop(0, 4, stage, (jnp.zeros_like(z),) * 2
-                                               + (guess, aux))
-        return z + h * acc, guess, aux
+        init = (jnp.zeros_like(z),) * 2 + (guess, aux, jnp.asarray(Status.OK))
+        _, acc, guess, aux, code = jax.lax.fori_loop(0, 4, stage, init)
+        return z + h * acc, guess, aux, code
 
     def interval(carry, t_k):
         def substep(i, carry):  # aux: the control at t_k, from the first stage of substep 0
-            z, guess, aux = carry
-            z, guess, a1 = rk4_step(z, guess, t_k + i * h, aux)
+            z, guess, aux, fail = carry
+            z_new, guess_new, a1, code = rk4_step(z, guess, t_k + i * h, aux)
             aux = jax.tree.map(lambda new, old: jnp.where(i == 0, new, old), a1, aux)
-            return z, guess, aux
+            failed = (fail[0] != Status.OK) | (code != Status.OK)
+            first = (fail[0] == Status.OK) & (code != Status.OK)
+            fail = (jnp.where(first, code, fail[0]), jnp.where(first, t_k + i * h, fail[1]))
+            return (jnp.where(failed, z, z_new), jnp.where(failed, guess, guess_new), aux,
+                    fail)
 
         if substeps == 1:
-            z, guess, aux = substep(0, carry)
+            z, guess, aux, fail = substep(0, carry)
         else:
-            z, guess, aux = jax.lax.fori_loop(0, substeps, substep, carry)
-        return (z, guess, aux), (carry[0], aux)
+            z, guess, aux, fail = jax.lax.fori_loop(0, substeps, substep, carry)
+        return (z, guess, aux, fail), (carry[0], aux)
 
-    _, aux0 = field(ts[0], z0, None)
-    (z_end, guess, _), (zs, auxs) = jax.lax.scan(interval, (z0, aux0[0], aux0), ts[:-1])
+    fail0 = (jnp.asarray(Status.OK), jnp.asarray(jnp.inf))
+    (z_end, guess, _, fail), (zs, auxs) = jax.lax.scan(
+        interval, (z0, aux0[0], aux0, fail0), ts[:-1])
     _, aux_end = field(ts[-1], z_end, guess)
     zs = jnp.concatenate([zs, z_end[None]])
     auxs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), auxs, aux_end)
-    return zs, auxs
+    return zs, auxs, fail
 
 
 @partial(jax.jit, static_argnums=2)
@@ -328,9 +372,11 @@ def simulate(p: Params | hypoplastic.HypoParams, scene: Scene,
     check_solver(scene, solver)
     if scene.terms.hypoplastic != isinstance(p, hypoplastic.HypoParams):
         raise ValueError(f"model '{scene.terms.model}' does not take {type(p).__name__}")
-    y0, scale = _initial(p, scene)
+    y0, scale, init_ok = _initial(p, scene)
     rates_fn, observe_fn = (_hypo_rates, _hypo_observe) if scene.terms.hypoplastic else (
         _rates, _observe)
+    # a singular control is GSH's yield (the convexity limit); hypoplasticity has none
+    singular_status = Status.CONTROL if scene.terms.hypoplastic else Status.YIELD
     ts = scene.times
     n = scene.n
 
@@ -343,13 +389,27 @@ def simulate(p: Params | hypoplastic.HypoParams, scene: Scene,
             dy, aux = rates_fn(t, z * scale, p, scene, solver, guess)
             return dy / scale, aux
 
-        zs, control = _rk4_scan(field, y0 / scale, ts, solver.substeps)
+        zs, control, (fail_code, fail_t) = _rk4_scan(field, y0 / scale, ts, solver.substeps,
+                                                      singular_status)
         ys = zs * scale
         ok = jnp.asarray(True)
         solver_status = jnp.asarray(Status.SOLVER)
+        # a failing step starts at or after t_k: points up to t_k are valid, k+1 holds it
+        k_stop = jnp.searchsorted(ts, fail_t, side="right")
+        eps_stop = -ys[jnp.clip(k_stop, 0, n - 1), 4]
     else:
         def vf(t, z, args):
             return rates_fn(t, z * scale, p, scene, solver)[0] / scale
+
+        det0 = rates_fn(ts[0], y0, p, scene, solver)[1][3]
+
+        def stopped(t, z, args, **kwargs):
+            # checked at every accepted step: a state that is no longer valid, or a
+            # control whose Jacobian changed sign, ends the integration there
+            dy, control = rates_fn(t, z * scale, p, scene, solver)
+            _, flags = observe_fn(z * scale, control, p, scene)
+            return jnp.any(flags) | (_stage_failure(dy, control, det0, singular_status)
+                                     != Status.OK)
 
         method = diffrax.Kvaerno5() if solver.implicit else diffrax.Tsit5()
         if solver.fixed:
@@ -365,19 +425,46 @@ def simulate(p: Params | hypoplastic.HypoParams, scene: Scene,
             # dynamic T_g at axial rates >= 0.3/s (gsh bench stability, fast_loading)
             dt0 = scene.t_end / ((n - 1) * 100)
             controller = diffrax.PIDController(rtol=solver.rtol, atol=solver.atol)
+            if scene.reversals.size:  # a step ends on every turn of a strain path
+                controller = diffrax.ClipStepSizeController(controller,
+                                                            jump_ts=scene.reversals)
             max_steps = solver.max_steps
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(vf), method, t0=0.0, t1=scene.t_end, dt0=dt0, y0=y0 / scale,
-            saveat=diffrax.SaveAt(ts=ts), stepsize_controller=controller,
-            max_steps=max_steps, throw=False,
+            saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
+            stepsize_controller=controller,
+            max_steps=max_steps, throw=False, event=diffrax.Event(stopped),
         )
-        ys = sol.ys * scale
-        control = jax.vmap(lambda t, y: rates_fn(t, y, p, scene, solver)[1])(ts, ys)
-        ok = sol.result == diffrax.RESULTS.successful
+        # outputs past an event are inf; the second save is where the solve ended
+        t_stop, y_stop = sol.ts[1][0], sol.ys[1][0] * scale
+        ys = sol.ys[0] * scale
+        ok = (sol.result == diffrax.RESULTS.successful) | (
+            sol.result == diffrax.RESULTS.event_occurred)
         max_steps_hit = sol.result == diffrax.RESULTS.max_steps_reached
         solver_status = jnp.where(max_steps_hit, Status.MAX_STEPS, Status.SOLVER)
+        # the state where the event ended the solve: which check failed there (a singular
+        # control or lost convexity first: a step across the limit may land packed too)
+        dy_s, control_s = rates_fn(t_stop, y_stop, p, scene, solver)
+        _, flags_s = observe_fn(y_stop, control_s, p, scene)
+        code_s = _stage_failure(dy_s, control_s, det0, singular_status)
+        table = jnp.array(_HYPO_FLAG_STATUS if scene.terms.hypoplastic else _FLAG_STATUS)
+        code_s = jnp.where((code_s == Status.OK) & ~flags_s[3], table[jnp.argmax(flags_s)],
+                           jnp.where(flags_s[3], Status.YIELD, code_s))
+        stopped_early = sol.result == diffrax.RESULTS.event_occurred
+        fail_code = jnp.where(stopped_early, code_s, Status.OK)
+        fail_t = jnp.where(stopped_early, t_stop, jnp.inf)
+        # outputs from the stop on were never reached: hold the last one before it
+        k_stop = jnp.where(stopped_early, jnp.sum(ts < t_stop), n)
+        ys = jnp.where((jnp.arange(n) < k_stop)[:, None], ys,
+                       ys[jnp.clip(k_stop - 1, 0, n - 1)])
+        eps_stop = jnp.where(jnp.isfinite(y_stop[4]), -y_stop[4], -ys[k_stop - 1, 4])
+        # the control at output points, warm-started from the rates the solver used there
+        # would need them saved; a cold solve with more iterations is as exact
+        cold = replace(solver, newton_iters=newton_iters(solver, scene) + 2)
+        control = jax.vmap(lambda t, y: rates_fn(t, y, p, scene, cold)[1])(ts, ys)
 
     out, flags = jax.vmap(lambda y, c: observe_fn(y, c, p, scene))(ys, control)
+    flags = flags.at[0, 4].set(flags[0, 4] | ~init_ok)  # no initial elastic state found
     any_flag = jnp.any(flags, axis=1)
     first = jnp.where(jnp.any(any_flag), jnp.argmax(any_flag), n)
     table = jnp.array(_HYPO_FLAG_STATUS if scene.terms.hypoplastic else _FLAG_STATUS)
@@ -385,5 +472,15 @@ def simulate(p: Params | hypoplastic.HypoParams, scene: Scene,
     status = jnp.where(first < n, flag_status, jnp.where(ok, Status.OK, solver_status))
     # a solver failure with no flagged point cannot be localised: the whole curve is invalid
     first = jnp.where(ok | (first < n), first, 0)
-    return Result(t=ts, status=status.astype(jnp.int32), fail_index=first.astype(jnp.int32),
-                  **out)
+    i = jnp.minimum(first, n - 1)
+    eps_first = jnp.where(jnp.isfinite(out["eps_a"][i]), out["eps_a"][i],
+                          out["eps_a"][jnp.maximum(i - 1, 0)])
+    t_first, eps_first = jnp.where(first < n, ts[i], jnp.nan), jnp.where(first < n, eps_first,
+                                                                       jnp.nan)
+    # the solver's own failure, met between output points, wins where it came no later
+    inner = (fail_code != Status.OK) & (k_stop <= first)
+    return Result(
+        t=ts, status=jnp.where(inner, fail_code, status).astype(jnp.int32),
+        fail_index=jnp.where(inner, k_stop, first).astype(jnp.int32),
+        fail_t=jnp.where(inner, fail_t, t_first), fail_eps_a=jnp.where(inner, eps_stop, eps_first),
+        **out)

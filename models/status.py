@@ -17,6 +17,7 @@ class Status(IntEnum):
     SOLVER = 6  # any other solver failure
     CLOSE_PACKING = 7  # density at rho_cp to 1e-10: the seed energy diverges there (den4)
     DENSEST = 8  # hypoplasticity: void ratio at the densest e_d(p), f_d undefined below
+    LOOSE = 9  # density between rho*_lp and rho_lp: w1 not jointly convex in (rho, Delta)
 
     @property
     def message(self) -> str:
@@ -32,4 +33,6 @@ class Status(IntEnum):
                                   "elastic energy diverges",
             Status.DENSEST: "void ratio reached the densest e_d(p) of Bauer's law "
                             "(hypoplasticity's density factor is undefined below it)",
+            Status.LOOSE: "density fell below random loose packing rho_lp, where the elastic "
+                          "energy is no longer convex in density and compression (den4)",
         }[self]

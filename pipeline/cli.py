@@ -63,8 +63,10 @@ def cmd_simulate(args) -> int:
     status = models.Status(int(res.status))
     k = int(res.fail_index)
     if status != models.Status.OK and not (args.allow_partial and k > 1):
-        at = f" at eps_a = {float(res.eps_a[k]):.4g}" if k < scene.n else ""
-        raise UserError(f"simulation failed{at} (point {k} of {scene.n}): {status.message}"
+        at = (f" at eps_a = {float(res.fail_eps_a):.4g}, t = {float(res.fail_t):.4g} s"
+              if k < scene.n else "")
+        raise UserError(f"simulation failed{at} (point {k} of {scene.n}): "
+                        f"{status.message}"
                         + ("; --allow-partial writes the valid part" if k > 1 else ""))
     df = result_frame(res, upto=k, granular=not scene.terms.hypoplastic)
     write_csv(df, args.out)

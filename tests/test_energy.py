@@ -120,3 +120,36 @@ def test_principal_energy_equals_tensor_energy(params):
     u = jnp.array([-4e-4, -4e-4, -9e-4])
     np.testing.assert_allclose(energy.w1_diag(u, 1500.0, params),
                                energy.w1(jnp.diag(u), 1500.0, params), rtol=1e-14)
+
+
+@pytest.mark.parametrize("use_C", [False, True])
+def test_principal_response_matches_the_tensor_hessian(use_C):
+    """`pi`, `M`, `G` and `d pi/d rho`, assembled from the invariant derivatives, against
+    AD of the energy as a function of the whole strain tensor (Mandel Hessian) and central
+    differences in the density."""
+    p = models.make_params({"k1": 2e-5, "k2": 0.5, "k3": 0.0, "Delta1": 2e-3})
+    rng = np.random.default_rng(3)
+    for _ in range(8):
+        Delta = 10 ** rng.uniform(-4, -2.5)
+        u = triaxial_u(Delta, rng.uniform(0, 2.0)).at[1].add(rng.normal() * 0.1 * Delta)
+        rho = rng.uniform(1400, 1600)
+        r = energy.principal_response(u, rho, p, use_C)
+        H = energy.stiffness_mandel(jnp.diag(u), rho, p, use_C)
+        scale = float(jnp.max(jnp.abs(H)))
+        np.testing.assert_allclose(r.M, H[:3, :3], atol=1e-12 * scale)
+        np.testing.assert_allclose(r.G, jnp.diagonal(H)[3:], atol=1e-12 * scale)
+        np.testing.assert_allclose(r.pi, -jax.grad(energy.w1)(jnp.diag(u), rho, p, use_C)
+                                   .diagonal(), rtol=1e-12)
+        h = 1e-3
+        fd = (energy.elastic_stress(u, rho + h, p, use_C)
+              - energy.elastic_stress(u, rho - h, p, use_C)) / (2 * h)
+        np.testing.assert_allclose(r.dpi_drho, fd, rtol=1e-6)
+
+
+def test_axisymmetric_min_eigenvalue_matches_full_eigensolve(params):
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        u = triaxial_u(10 ** rng.uniform(-5, -2.5), rng.uniform(0, 2.5))
+        full = energy.min_stiffness_eigenvalue(u, 1500.0, params)
+        fast = energy.min_eigenvalue_axisymmetric(energy.principal_response(u, 1500.0, params))
+        np.testing.assert_allclose(fast, full, rtol=1e-12, atol=1e-12 * abs(float(full)))

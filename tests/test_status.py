@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import models
 from models import Status
@@ -68,3 +69,56 @@ def test_gradient_of_failed_curve_is_finite_under_a_mask(params):
 
     g = jax.grad(loss)(params.B0)
     assert np.isfinite(float(g))
+
+
+def _small_heat_capacity():
+    return models.make_params({"b0": 1e-7})
+
+
+def test_dynamic_Tg_yield_is_named_with_its_strain_and_time():
+    """Dense, dynamic `T_g`, small heat capacity: the state leaves the convex region
+    between two output points; the solve stops there and says yield (not close packing,
+    which the state only reaches by stepping across the limit)."""
+    scene = models.make_scene("drained_triaxial", 100.0, 0.64, axial_rate=1e-4, eps_a_max=0.1,
+                              n=101, terms=models.Terms(Tg="dynamic"))
+    res = models.simulate(_small_heat_capacity(), scene)
+    assert Status(int(res.status)) == Status.YIELD
+    k = int(res.fail_index)
+    assert 1 < k < scene.n
+    assert float(res.min_eig[k - 1]) > 0
+    eps = float(res.fail_eps_a)
+    assert float(res.eps_a[k - 1]) < eps <= float(res.eps_a[k - 1]) + 1e-3  # in that interval
+    # strain control: eps_a = |v_a| t
+    np.testing.assert_allclose(eps, 1e-4 * float(res.fail_t), rtol=1e-9)
+    for x in (res.q, res.p, res.eps_a, res.e, res.T_g):
+        assert np.all(np.isfinite(np.asarray(x)))
+
+
+@pytest.mark.parametrize("Tg", ["stationary", "dynamic"])
+def test_yield_at_ten_pascal_confinement_is_named(Tg):
+    """At 10 Pa the elastic strain is ~1e-6 and the convexity limit lies inside the first
+    output interval: yield there, at a finite strain below that interval's end (before,
+    the solve stepped across the singular control and said close packing at eps_a = -inf,
+    or non-finite)."""
+    params = _small_heat_capacity() if Tg == "dynamic" else models.default_params()
+    scene = models.make_scene("drained_triaxial", 0.01, 0.64, axial_rate=1e-4, eps_a_max=0.1,
+                              n=101, terms=models.Terms(Tg=Tg))
+    res = models.simulate(params, scene)
+    assert Status(int(res.status)) == Status.YIELD
+    assert int(res.fail_index) == 1
+    assert 0.0 <= float(res.fail_eps_a) < 1e-3 and 0.0 <= float(res.fail_t) < 10.0
+    assert np.all(np.isfinite(np.asarray(res.q)))
+
+
+def test_state_between_rho_lp_star_and_rho_lp_is_flagged_loose(params):
+    """Between rho*_lp and rho_lp B1 is defined but w1 is not jointly convex in
+    (rho, Delta) (den4): such a state is flagged `loose` (the CLI refuses it as an initial
+    state; `simulate` itself flags it)."""
+    lp, lp_star = float(params.rho_lp), float(params.rho_lp_star)
+    for rho0, expected in ((0.5 * (lp + lp_star), Status.LOOSE), (lp + 5.0, Status.OK)):
+        scene = models.make_scene("drained_triaxial", 100.0, 2650.0 / rho0 - 1.0,
+                                  eps_a_max=0.002, n=11)
+        res = models.simulate(params, scene)
+        assert Status(int(res.status)) == expected
+        if expected == Status.LOOSE:
+            assert int(res.fail_index) == 0

@@ -114,12 +114,12 @@ def response(model: str, params, sig2: np.ndarray, e: float,
                 return scene.program.c, reduce(hypoplastic.stress_rate(
                     sigma, e, expand(v2), params, linear))
 
-            return solve_mixed(0.0, scene, law, newton_iters=30, guess=guess)
+            return solve_mixed(0.0, scene, law, newton_iters=30, guess=guess)[:2]
     else:
         u = gsh_elastic_state(params, sig2, rho)
 
         def solve(scene, guess=None):
-            v2, _, step = solve_velocity(0.0, u, rho, None, params, scene, newton_iters=30,
+            v2, _, step, _ = solve_velocity(0.0, u, rho, None, params, scene, newton_iters=30,
                                          guess=guess)
             return v2, step
 
