@@ -120,3 +120,18 @@ def test_undrained_likelihood_uses_q_and_p_not_eps_v(tmp_path):
             + stats.norm.logpdf(d["q_kpa"], mq, 3.0).sum()
             + stats.norm.logpdf(d["p_kpa"], mp, 4.0).sum())
     assert got == pytest.approx(-logp, rel=1e-9)
+
+
+def test_adaptive_solver_steps_onto_the_turns_of_a_strain_path():
+    """Tsit5 with the turns as jump times: the elastic loop retraces loading to its
+    tolerance, and the strain at the turn is hit exactly (no step straddles the kink)."""
+    p = models.make_params({"lambda": 0.0, "lambda1": 0.0})
+    s = models.make_scene("oedometric", 5.0, 0.9, eps_path=(0.03, 0.01, 0.04), n=81)
+    r = models.simulate(p, s, models.SolverConfig("tsit5", rtol=1e-8, atol=1e-11))
+    assert models.Status(int(r.status)) == models.Status.OK
+    ea, sa = np.asarray(r.eps_a), sigma_a(r)
+    assert abs(ea[30] - 0.03) < 1e-12 and abs(ea[50] - 0.01) < 1e-12
+    for strain in (0.01, 0.02, 0.03):
+        idx = np.flatnonzero(np.isclose(ea, strain, atol=1e-10))
+        assert len(idx) >= 2
+        np.testing.assert_allclose(sa[idx], sa[idx[0]], rtol=1e-7)
