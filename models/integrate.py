@@ -338,8 +338,10 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
             failed = (fail[0] != Status.OK) | (code != Status.OK)
             first = (fail[0] == Status.OK) & (code != Status.OK)
             fail = (jnp.where(first, code, fail[0]), jnp.where(first, t_k + i * h, fail[1]))
-            return (jnp.where(failed, z, z_new), jnp.where(failed, guess, guess_new), aux,
-                    fail)
+            # the guess only starts Newton (no gradient): without stop_gradient the reverse
+            # pass differentiated through it, twice the cost of a gradient (bench forward)
+            guess = jax.lax.stop_gradient(jnp.where(failed, guess, guess_new))
+            return jnp.where(failed, z, z_new), guess, aux, fail
 
         if substeps == 1:
             z, guess, aux, fail = substep(0, carry)
