@@ -36,7 +36,10 @@ from .variants import get_variant
 
 def elastic_stress_part(u: Array, rho: ArrayLike, p: Params, terms) -> Array:
     """`(1-alpha) pi_ij` plus the variant's stress: the part of n12 carried by `u`."""
-    pi = energy.elastic_stress(u, rho, p, terms.cap)
+    return _stress_of_pi(u, energy.elastic_stress(u, rho, p, terms.cap), p, terms)
+
+
+def _stress_of_pi(u: Array, pi: Array, p: Params, terms) -> Array:
     return (1.0 - p.alpha) * pi + get_variant(terms.model).stress(u, pi, p)
 
 
@@ -50,14 +53,9 @@ def stress_part_jacobian(u: Array, rho: ArrayLike, p: Params,
     those three tangents.
     """
     r = energy.principal_response(u, rho, p, terms.cap)
-    stress = get_variant(terms.model).stress
-
-    def part(u_: Array, pi_: Array) -> Array:
-        return (1.0 - p.alpha) * pi_ + stress(u_, pi_, p)
-
     du = jnp.array([[1.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
     dpi = jnp.stack([-(r.M[0] + r.M[1]), -r.M[2], r.dpi_drho])
-    sig, tangent = jax.linearize(part, u, r.pi)
+    sig, tangent = jax.linearize(lambda u_, pi_: _stress_of_pi(u_, pi_, p, terms), u, r.pi)
     cols = jax.vmap(tangent)(du, dpi)  # row j: the derivative along tangent j, (3, 3)
     return reduce(sig), jnp.stack([reduce(cols[0]), reduce(cols[1])], axis=1), reduce(cols[2])
 

@@ -94,9 +94,15 @@ def w1_diag(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Ar
     Same energy as `w1`, with the invariants taken from the principal values directly (fewer
     operations in the integrator's inner loop; equality is tested).
     """
+    Delta, us2, _ = principal_invariants(u_diag)
+    return _w1_of_invariants(Delta, us2, rho, p, use_C)
+
+
+def principal_invariants(u_diag: Array) -> tuple[Array, Array, Array]:
+    """`Delta = -u_ll`, `u_s^2` and the deviator `u*` of a principal strain (den2)."""
     tr = jnp.sum(u_diag)
     dev = u_diag - tr / 3.0
-    return _w1_of_invariants(-tr, jnp.sum(dev * dev), rho, p, use_C)
+    return -tr, jnp.sum(dev * dev), dev
 
 
 def invariant_derivatives(Delta: Array, us2: Array, rho: ArrayLike, p: Params,
@@ -138,9 +144,8 @@ def principal_response(u_diag: Array, rho: ArrayLike, p: Params,
 
     valid for any isotropic energy of `(Delta, u_s^2, rho)`.
     """
-    tr = jnp.sum(u_diag)
-    dev = u_diag - tr / 3.0
-    g, H = invariant_derivatives(-tr, jnp.sum(dev * dev), rho, p, use_C)
+    Delta, us2, dev = principal_invariants(u_diag)
+    g, H = invariant_derivatives(Delta, us2, rho, p, use_C)
     wD, ws = g[0], g[1]
     pi = wD - 2.0 * ws * dev
     outer = dev[:, None] + dev[None, :]
@@ -151,11 +156,10 @@ def principal_response(u_diag: Array, rho: ArrayLike, p: Params,
 
 def elastic_stress(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
     """Principal elastic stresses `pi_ii = -dw1/du_ii` [Pa], shape (3,) (n1 and den2)."""
-    tr = jnp.sum(u_diag)
-    dev = u_diag - tr / 3.0
+    Delta, us2, dev = principal_invariants(u_diag)
     g = jax.grad(lambda x: _w1_of_invariants(x[0], x[1], rho, p, use_C))(
-        jnp.stack([-tr, jnp.sum(dev * dev)]))
-    return g[0] - 2.0 * g[1] * dev
+        jnp.stack([Delta, us2]))
+    return g[0] - 2.0 * g[1] * dev  # as in principal_response, first order only
 
 
 def stiffness(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:

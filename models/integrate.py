@@ -379,6 +379,7 @@ def simulate(p: Params | hypoplastic.HypoParams, scene: Scene,
         _rates, _observe)
     # a singular control is GSH's yield (the convexity limit); hypoplasticity has none
     singular_status = Status.CONTROL if scene.terms.hypoplastic else Status.YIELD
+    table = jnp.array(_HYPO_FLAG_STATUS if scene.terms.hypoplastic else _FLAG_STATUS)
     ts = scene.times
     n = scene.n
 
@@ -449,7 +450,6 @@ def simulate(p: Params | hypoplastic.HypoParams, scene: Scene,
         dy_s, control_s = rates_fn(t_stop, y_stop, p, scene, solver)
         _, flags_s = observe_fn(y_stop, control_s, p, scene)
         code_s = _stage_failure(dy_s, control_s, det0, singular_status)
-        table = jnp.array(_HYPO_FLAG_STATUS if scene.terms.hypoplastic else _FLAG_STATUS)
         code_s = jnp.where((code_s == Status.OK) & ~flags_s[3], table[jnp.argmax(flags_s)],
                            jnp.where(flags_s[3], Status.YIELD, code_s))
         stopped_early = sol.result == diffrax.RESULTS.event_occurred
@@ -469,7 +469,6 @@ def simulate(p: Params | hypoplastic.HypoParams, scene: Scene,
     flags = flags.at[0, 4].set(flags[0, 4] | ~init_ok)  # no initial elastic state found
     any_flag = jnp.any(flags, axis=1)
     first = jnp.where(jnp.any(any_flag), jnp.argmax(any_flag), n)
-    table = jnp.array(_HYPO_FLAG_STATUS if scene.terms.hypoplastic else _FLAG_STATUS)
     flag_status = table[jnp.argmax(flags[jnp.minimum(first, n - 1)])]
     status = jnp.where(first < n, flag_status, jnp.where(ok, Status.OK, solver_status))
     # a solver failure with no flagged point cannot be localised: the whole curve is invalid
