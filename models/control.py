@@ -36,11 +36,11 @@ from .variants import get_variant
 
 def elastic_stress_part(u: Array, rho: ArrayLike, p: Params, terms) -> Array:
     """`(1-alpha) pi_ij` plus the variant's stress: the part of n12 carried by `u`."""
-    return _stress_of_pi(u, energy.elastic_stress(u, rho, p, terms.cap), p, terms)
+    return _stress_of_pi(u, energy.elastic_stress(u, rho, p, terms.cap), rho, p, terms)
 
 
-def _stress_of_pi(u: Array, pi: Array, p: Params, terms) -> Array:
-    return (1.0 - p.alpha) * pi + get_variant(terms.model).stress(u, pi, p)
+def _stress_of_pi(u: Array, pi: Array, rho: ArrayLike, p: Params, terms) -> Array:
+    return (1.0 - p.alpha) * pi + get_variant(terms.model).stress(u, pi, rho, p)
 
 
 def stress_part_jacobian(u: Array, rho: ArrayLike, p: Params,
@@ -55,8 +55,11 @@ def stress_part_jacobian(u: Array, rho: ArrayLike, p: Params,
     r = energy.principal_response(u, rho, p, terms.cap)
     du = jnp.array([[1.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
     dpi = jnp.stack([-(r.M[0] + r.M[1]), -r.M[2], r.dpi_drho])
-    sig, tangent = jax.linearize(lambda u_, pi_: _stress_of_pi(u_, pi_, p, terms), u, r.pi)
-    cols = jax.vmap(tangent)(du, dpi)  # row j: the derivative along tangent j, (3, 3)
+    drho = jnp.array([0.0, 0.0, 1.0])
+    rho = jnp.asarray(rho, jnp.float64)
+    sig, tangent = jax.linearize(
+        lambda u_, pi_, rho_: _stress_of_pi(u_, pi_, rho_, p, terms), u, r.pi, rho)
+    cols = jax.vmap(tangent)(du, dpi, drho)  # row j: the derivative along tangent j, (3, 3)
     return reduce(sig), jnp.stack([reduce(cols[0]), reduce(cols[1])], axis=1), reduce(cols[2])
 
 
@@ -163,7 +166,7 @@ def solve_velocity(
 
     def stress_rate(v2: Array, T_g: ArrayLike) -> tuple[Array, Array]:
         v = expand(v2)
-        du = reduce(rates.elastic_strain_rate(u, v, T_g, p, terms))
+        du = reduce(rates.elastic_strain_rate(u, v, rho, T_g, p, terms))
         drho = rates.density_rate(rho, v)
         sig, dsig = sig_e, K[:, 0] * du[0] + K[:, 1] * du[1] + k_rho * drho
         if terms.P_T:

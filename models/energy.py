@@ -57,7 +57,8 @@ def C_factor(Delta: Array, us2: Array, rho: ArrayLike, p: Params) -> Array:
     return 0.5 * (1.0 + jnp.tanh((Delta0 - Delta) / p.Delta1))
 
 
-def _w1_of_invariants(Delta: Array, us2: Array, rho: ArrayLike, p: Params, use_C: bool) -> Array:
+def w1_of_invariants(Delta: Array, us2: Array, rho: ArrayLike, p: Params,
+                     use_C: bool = False) -> Array:
     """`w1 = B0 B1 C sqrt(Delta) (2 Delta^2/5 + u_s^2/xi)` (den2, den4, den5); 0 if `Delta <= 0`."""
     pos = Delta > 0
     D = jnp.where(pos, Delta, 1.0)
@@ -80,7 +81,7 @@ def w1(u: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
     The energy is set to 0 where `Delta <= 0` (grains out of contact); the integrator flags
     such states, and the double `where` keeps gradients finite there.
     """
-    return _w1_of_invariants(*invariants(u), rho, p, use_C)
+    return w1_of_invariants(*invariants(u), rho, p, use_C)
 
 
 def diag_tensor(u_diag: Array) -> Array:
@@ -95,7 +96,7 @@ def w1_diag(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Ar
     operations in the integrator's inner loop; equality is tested).
     """
     Delta, us2, _ = principal_invariants(u_diag)
-    return _w1_of_invariants(Delta, us2, rho, p, use_C)
+    return w1_of_invariants(Delta, us2, rho, p, use_C)
 
 
 def principal_invariants(u_diag: Array) -> tuple[Array, Array, Array]:
@@ -116,7 +117,7 @@ def invariant_derivatives(Delta: Array, us2: Array, rho: ArrayLike, p: Params,
                    jnp.asarray(rho, jnp.float64)])
 
     def w(x: Array) -> Array:
-        return _w1_of_invariants(x[0], x[1], x[2], p, use_C)
+        return w1_of_invariants(x[0], x[1], x[2], p, use_C)
 
     grad = jax.grad(w)
     return grad(x), jax.jacfwd(grad)(x)
@@ -157,7 +158,7 @@ def principal_response(u_diag: Array, rho: ArrayLike, p: Params,
 def elastic_stress(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
     """Principal elastic stresses `pi_ii = -dw1/du_ii` [Pa], shape (3,) (n1 and den2)."""
     Delta, us2, dev = principal_invariants(u_diag)
-    g = jax.grad(lambda x: _w1_of_invariants(x[0], x[1], rho, p, use_C))(
+    g = jax.grad(lambda x: w1_of_invariants(x[0], x[1], rho, p, use_C))(
         jnp.stack([Delta, us2]))
     return g[0] - 2.0 * g[1] * dev  # as in principal_response, first order only
 

@@ -31,11 +31,20 @@ def is_hypoplastic(model: str) -> bool:
 
 
 def registry(model: str) -> dict[str, ParamSpec]:
-    """The parameter registry of `model`'s family."""
-    return hypoplastic.REGISTRY if is_hypoplastic(model) else GSH_REGISTRY
+    """The parameters of `model`: its family's registry plus those its variant registers."""
+    if is_hypoplastic(model):
+        return hypoplastic.REGISTRY
+    return {**GSH_REGISTRY, **VARIANTS[model].specs}
+
+
+def own_specs(model: str) -> dict[str, ParamSpec]:
+    """The parameters `model`'s variant registers itself (none for the families' own)."""
+    return {} if is_hypoplastic(model) else VARIANTS[model].specs
 
 
 def make(model: str, values: Mapping[str, float] | None = None):
     """The parameter container of `model` (`Params` or `HypoParams`) from canonical names,
     defaults for the rest; `ParamError` names a bad value."""
-    return hypoplastic.make_hypo_params(values) if is_hypoplastic(model) else make_params(values)
+    if is_hypoplastic(model):
+        return hypoplastic.make_hypo_params(values)
+    return make_params(values, own_specs(model))

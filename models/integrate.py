@@ -187,7 +187,7 @@ def _rates(t, y, p: Params, scene: Scene, solver: SolverConfig, guess=None):
     v2, T_used, rel_step, det = solve_velocity(t, u, rho, T_g, p, scene,
                                                newton_iters(solver, scene), guess)
     v = expand(v2)
-    du = rates.elastic_strain_rate(u, v, T_used, p, scene.terms)
+    du = rates.elastic_strain_rate(u, v, rho, T_used, p, scene.terms)
     parts = [reduce(du), rates.density_rate(rho, v)[None], v2]
     if scene.terms.dynamic:
         parts.append(rates.Tg_rate(T_g, rho, v, p, scene.terms)[None])

@@ -12,6 +12,7 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `gamma1` with `eta1` free | `log(gamma1/eta1)` (so `Lambda` moves with `lambda` alone) |
 | `B0` with `alpha` free | `log K`, `K = B0 (1-alpha)^(5/2)` |
 | `alpha1` | `alpha1` itself |
+| a variant's own (`k_c`, `kappa`, ...) | the coordinate it registers (`log`; `logit` in (0, 1)) |
 | hypoplastic `e_d0`, `e_i0` with `e_c0` free | `logit(e_d0/e_c0)`, `log(e_i0/e_c0 - 1)` |
 | other hypoplastic ones (`phi_c`, `h_s`, `n`, ...) | `log x` |
 
@@ -40,9 +41,9 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
-from .families import is_hypoplastic, registry
+from .families import is_hypoplastic, own_specs, registry
 from .integrate import SolverConfig, default_solver, simulate
-from .params import Params, field_of
+from .params import Params
 from .scenes import Scene
 from .status import Status
 
@@ -59,6 +60,9 @@ def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:
         return "logit1m"
     if name == "alpha1":
         return "identity"
+    own = own_specs(model)
+    if name in own:
+        return own[name].coordinate
     if name == "B0" and "alpha" in free:
         return "K"
     if RATIO_OF.get(name) in free:
@@ -79,6 +83,8 @@ def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
         return float(np.log((1 - value) / value))
     if c == "identity":
         return float(value)
+    if c == "logit":
+        return float(np.log(value / (1 - value)))
     if c.startswith("ratio:"):
         return float(np.log(value / values[c.split(":")[1]]))
     if c == "K":
@@ -129,8 +135,9 @@ def default_priors(free: Sequence[str], values: dict[str, float],
                    model: str = "seed") -> dict[str, Prior]:
     """Priors centred at `values` (canonical names) with scale 1 unless given."""
     scales = scales or {}
+    specs = registry(model)
     return {n: Prior(to_coordinate(n, values[n], free, values, model),
-                     float(scales.get(n, 1.0))) for n in free}
+                     float(scales.get(n, specs[n].prior_scale))) for n in free}
 
 
 def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[str, jax.Array]:
@@ -149,6 +156,8 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
             out[name] = 1.0 - jax.nn.sigmoid(x)
         elif c == "identity":
             out[name] = x
+        elif c == "logit":
+            out[name] = jax.nn.sigmoid(x)
         elif c.startswith("ratio:"):
             out[name] = out[c.split(":")[1]] * jnp.exp(x)
         elif c == "K":
@@ -159,7 +168,7 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
 
 
 def with_values(base: Params, values: dict[str, jax.Array]) -> Params:
-    return base._replace(**{field_of(k): v for k, v in values.items()})
+    return base.with_values(values) if isinstance(base, Params) else base._replace(**values)
 
 
 def stack_scenes(scenes: Sequence[Scene]) -> list[tuple[Scene, list[int]]]:

@@ -34,6 +34,8 @@ class ParamSpec:
     doc: str
     lower_open: bool = True
     upper_open: bool = False
+    coordinate: str = "log"  # how inference samples it (models.likelihood): log, logit, identity
+    prior_scale: float = 1.0  # default prior width in that coordinate
 
 
 INF = math.inf
@@ -105,6 +107,9 @@ class Params(NamedTuple):
     gamma0: ArrayLike
     gamma1: ArrayLike
     alpha1: ArrayLike
+    # parameters a variant registers itself (models.variants), canonical name -> value; a
+    # dict is a PyTree, so they are traced, batched and differentiated like the fields
+    extra: dict = {}  # noqa: RUF012 (never mutated: `with_values` builds a new dict)
 
     @property
     def rho_lp_star(self) -> ArrayLike:
@@ -113,7 +118,18 @@ class Params(NamedTuple):
 
     def to_dict(self) -> dict[str, float]:
         """Canonical names -> floats (the file representation)."""
-        return {key_of(f): float(getattr(self, f)) for f in self._fields}
+        out = {key_of(f): float(getattr(self, f)) for f in self._fields if f != "extra"}
+        return out | {k: float(v) for k, v in self.extra.items()}
+
+    def value(self, name: str) -> ArrayLike:
+        """The parameter called `name` (canonical key), a field or a variant's own."""
+        return self.extra[name] if name in self.extra else getattr(self, field_of(name))
+
+    def with_values(self, values: Mapping[str, ArrayLike]) -> Params:
+        """A copy with the parameters `values` (canonical keys) replaced."""
+        own = {k: v for k, v in values.items() if k in self.extra}
+        fields = {field_of(k): v for k, v in values.items() if k not in own}
+        return self._replace(**fields, extra={**self.extra, **own})
 
 
 def field_of(key: str) -> str:
@@ -169,14 +185,22 @@ def checked_values(values: Mapping[str, float] | None,
     return merged
 
 
-def make_params(values: Mapping[str, float] | None = None) -> Params:
+def make_params(values: Mapping[str, float] | None = None,
+                own: Mapping[str, ParamSpec] | None = None) -> Params:
     """Build `Params` from canonical names; omitted names take the registry defaults.
 
+    `own` are the specs of the parameters a variant registers itself (`Params.extra`).
     Raises `ParamError` (outside `jit`) for an unknown key or a value outside its bounds.
     Cap parameters that are not all given are set to 0 and `C = 1` is used.
     """
     values = dict(values or {})
-    merged = checked_values(values, REGISTRY)
+    own = dict(own or {})
+    unknown = sorted(set(values) - set(REGISTRY) - set(own))
+    if unknown:
+        known = ", ".join([*REGISTRY, *own])
+        raise ParamError(f"unknown parameter '{unknown[0]}' (known: {known})")
+    extra = checked_values({k: v for k, v in values.items() if k in own}, own)
+    merged = checked_values({k: v for k, v in values.items() if k not in own}, REGISTRY)
     for name in CAP_NAMES:  # an omitted cap parameter: C = 1, the value is never used
         merged.setdefault(name, 1.0 if name == "Delta1" else 0.0)
     merged = {name: merged[name] for name in REGISTRY}
@@ -186,7 +210,9 @@ def make_params(values: Mapping[str, float] | None = None) -> Params:
         )
     if has_cap(values) and merged["Delta1"] <= 0.0:
         raise ParamError("parameter 'Delta1' must be positive when the cap C is used")
-    return Params(**{field_of(k): jnp.asarray(v, dtype=jnp.float64) for k, v in merged.items()})
+    f64 = lambda v: jnp.asarray(v, dtype=jnp.float64)  # noqa: E731
+    return Params(**{field_of(k): f64(v) for k, v in merged.items()},
+                  extra={k: f64(v) for k, v in extra.items()})
 
 
 def default_params() -> Params:

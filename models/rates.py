@@ -24,17 +24,20 @@ def effective_a(p: Params, terms: Terms) -> ArrayLike:
     return p.a if terms.P_T else 0.0
 
 
-def elastic_strain_rate(u: Array, v: Array, T_g: ArrayLike, p: Params, terms: Terms) -> Array:
-    """`d_t u_ij = (1-alpha) v_ij - lambda T_g u*_ij - lambda1 T_g u_ll delta_ij` (n3, n2a).
+def elastic_strain_rate(u: Array, v: Array, rho: ArrayLike, T_g: ArrayLike, p: Params,
+                        terms: Terms) -> Array:
+    """`d_t u_ij = (1-alpha) v_ij - u*_ij/tau - u_ll delta_ij/tau1` (n3, n2a).
 
-    Seed convention: the trace relaxes as `d_t u_ll = (1-alpha) v_ll - 3 lambda1 T_g u_ll`.
-    The variant's addition (e.g. `alpha1`) is included.
+    Seed convention: the trace relaxes as `d_t u_ll = (1-alpha) v_ll - 3 u_ll/tau1`, with
+    `1/tau = lambda T_g`, `1/tau1 = lambda1 T_g`, or the variant's functions of the state.
+    The variant's reversible addition (e.g. `alpha1`) is included.
     """
-    inv_tau, inv_tau1 = transport.relaxation_rates(T_g, p)
+    variant = get_variant(terms.model)
+    inv_tau, inv_tau1 = variant.relaxation(u, rho, T_g, p)
     u_ll = jnp.sum(u)
     dev = u - u_ll / 3.0
     du = (1.0 - p.alpha) * v - inv_tau * dev - inv_tau1 * u_ll
-    return du + get_variant(terms.model).strain_rate(u, v, p)
+    return du + variant.strain_rate(u, v, rho, p)
 
 
 def density_rate(rho: ArrayLike, v: Array) -> Array:
@@ -61,7 +64,7 @@ def static_stress(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params, terms: Te
     """Rate-free part of n12: `(1-alpha) pi_ij + P_T delta_ij` plus the variant's stress."""
     pi = energy.elastic_stress(u, rho, p, terms.cap)
     s = (1.0 - p.alpha) * pi + energy.P_T(T_g, rho, p, effective_a(p, terms))
-    return s + get_variant(terms.model).stress(u, pi, p)
+    return s + get_variant(terms.model).stress(u, pi, rho, p)
 
 
 def viscous_stress(v: Array, T_g: ArrayLike, p: Params, terms: Terms) -> Array:

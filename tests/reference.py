@@ -1,8 +1,10 @@
 """An independent reference integration of uniform GSH, written apart from `models/`.
 
 NumPy/SciPy only: closed-form stresses of w1 for C = 1 (DESIGN.md section 1, [derived]),
-the stationary T_g of n9, a = 0, no viscous stress in the control. Stress derivatives by
-complex step (exact to round-off); the drained condition d(sigma_r)/dt = 0 is solved for
+the stationary T_g of n9, a = 0, no viscous stress in the control. The GSH variants
+(`models/variants/`) are written out again here from their docstrings' formulas:
+`variant_coefficients` gives `alpha1`, `1/tau`, `1/tau1` per unit `T_g` for a state.
+Stress derivatives by complex step (exact to round-off); the drained condition d(sigma_r)/dt = 0 is solved for
 v_r with brentq; SciPy's Radau integrates at tight tolerance. It shares no code with the
 package (parameters come in as a plain dict).
 """
@@ -37,48 +39,88 @@ def Tg_stat(v_r, v_a, P):
     return (-g0 + np.sqrt(g0 * g0 + 4 * g1 * S)) / (2 * g1)
 
 
-def state_rate(x, v_r, v_a, P):
+def variant_coefficients(u_r, u_a, rho, P, variant):
+    """`(alpha1, lambda, lambda1)` of `variant` at the state (the seed's: constants)."""
+    if variant == "seed":
+        return 0.0, P["lambda"], P["lambda1"]
+    if variant == "alpha1":
+        return P["alpha1"], P["lambda"], P["lambda1"]
+    Delta = -(2 * u_r + u_a)
+    c = 2.0e-3 / Delta  # Delta_r/Delta
+    a1, lam, lam1 = P["alpha1"] * c, P["lambda"] * c, P["lambda1"] * c
+    if variant == "friction":
+        return a1, lam, lam1
+    rho_star = (20 * P["rho_lp"] - 11 * P["rho_cp"]) / 9
+    B = P["B0"] * ((rho - rho_star) / (P["rho_cp"] - rho)) ** P["n_B"]
+    p_mean = (1 - P["alpha"]) * B * Delta**1.5  # dw1/dDelta at u_s = 0
+    span = P["rho_cp"] - P["rho_lp"]
+    rho_c = P["rho_lp"] + span * (1 - np.exp(-((3 * p_mean / P["h_c"]) ** P["n_c"])))
+    a1 = a1 * (1 - P["k_c"] * (rho_c - rho) / span)
+    if variant == "critical":
+        return a1, lam, lam1
+    d = u_r - u_a  # u* = (d/3, d/3, -2d/3): det = -2 d^3/27, u_s^2 = 2 d^2/3
+    us2 = 2 * d * d / 3 + (1e-4 * Delta) ** 2
+    s = 3 * np.sqrt(6) * (-2 * d**3 / 27) / us2**1.5
+    assert variant == "lode", variant
+    return a1, lam * (1 + P["kappa"] * s), lam1
+
+
+def sigma_closed(u_r, u_a, rho, P, variant="seed"):
+    """Rate-free stresses (sigma_r, sigma_a): `(1-alpha) pi - alpha1 P_Delta u*`."""
+    pr, pa = pi_closed(u_r, u_a, rho, P)
+    a1 = variant_coefficients(u_r, u_a, rho, P, variant)[0]
+    d = u_r - u_a
+    PD = (2 * pr + pa) / 3
+    one = 1 - P["alpha"]
+    return one * pr - a1 * PD * d / 3, one * pa + a1 * PD * 2 * d / 3
+
+
+def state_rate(x, v_r, v_a, P, variant="seed"):
     u_r, u_a, rho = x[0], x[1], x[2]
     T = Tg_stat(v_r, v_a, P)
+    a1, lam, lam1 = variant_coefficients(u_r, u_a, rho, P, variant)
     d = u_r - u_a
     u_ll = 2 * u_r + u_a
     one = 1 - P["alpha"]
-    du_r = one * v_r - P["lambda"] * T * (d / 3.0) - P["lambda1"] * T * u_ll
-    du_a = one * v_a - P["lambda"] * T * (-2.0 * d / 3.0) - P["lambda1"] * T * u_ll
+    dil = -(a1 / 3) * (2.0 / 3.0) * d * (v_r - v_a)  # -(alpha1/3) u*:v*
+    du_r = one * v_r - lam * T * (d / 3.0) - lam1 * T * u_ll + dil
+    du_a = one * v_a - lam * T * (-2.0 * d / 3.0) - lam1 * T * u_ll + dil
     drho = -rho * (2 * v_r + v_a)
     return np.array([du_r, du_a, drho, v_r, v_a])
 
 
-def grad_pi_r(x, P, h=1e-30):
-    """d pi_r / d(u_r, u_a, rho) by complex step."""
+def grad_sigma_r(x, P, variant="seed", h=1e-30):
+    """d sigma_r / d(u_r, u_a, rho) by complex step."""
     out = np.empty(3)
     for i in range(3):
         xc = np.array(x[:3], dtype=complex)
         xc[i] += 1j * h * (abs(x[i]) if x[i] != 0 else 1.0)
-        out[i] = pi_closed(xc[0], xc[1], xc[2], P)[0].imag / (h * (abs(x[i]) or 1.0))
+        s = sigma_closed(xc[0], xc[1], xc[2], P, variant)[0]
+        out[i] = s.imag / (h * (abs(x[i]) or 1.0))
     return out
 
 
-def run(P, kind, p0, e0, rho_s, rate, eps_max, n, rtol=1e-12):
+def run(P, kind, p0, e0, rho_s, rate, eps_max, n, rtol=1e-12, variant="seed",
+        direction="compression"):
     """(eps_a, eps_v, q [Pa]) at n points evenly spaced in time, compression positive."""
     rho0 = rho_s / (1 + e0)
     rho_star = (20 * P["rho_lp"] - 11 * P["rho_cp"]) / 9
     B = P["B0"] * ((rho0 - rho_star) / (P["rho_cp"] - rho0)) ** P["n_B"]
     D0 = (p0 / ((1 - P["alpha"]) * B)) ** (2.0 / 3.0)
-    v_a = -rate
+    v_a = -rate if direction == "compression" else rate
 
     def v_radial(x):
         if kind == "undrained_triaxial":
             return -v_a / 2
-        g = grad_pi_r(x, P)
+        g = grad_sigma_r(x, P, variant)
 
         def cond(v_r):
-            return g @ state_rate(x, v_r, v_a, P)[:3]
+            return g @ state_rate(x, v_r, v_a, P, variant)[:3]
 
         return brentq(cond, -20 * rate, 20 * rate, xtol=1e-20, rtol=1e-15, maxiter=200)
 
     def rhs(t, x):
-        return state_rate(x, v_radial(x), v_a, P)
+        return state_rate(x, v_radial(x), v_a, P, variant)
 
     t_end = eps_max / rate
     ts = np.linspace(0, t_end, n)
@@ -87,6 +129,5 @@ def run(P, kind, p0, e0, rho_s, rate, eps_max, n, rtol=1e-12):
     sol = solve_ivp(rhs, (0, t_end), x0, method="Radau", t_eval=ts, rtol=rtol, atol=atol)
     assert sol.success, sol.message
     X = sol.y
-    pr, pa = pi_closed(X[0], X[1], X[2], P)
-    q = (1 - P["alpha"]) * (pa - pr)
-    return -X[4], np.log(X[2] / rho0), q
+    sr, sa = sigma_closed(X[0], X[1], X[2], P, variant)
+    return -X[4], np.log(X[2] / rho0), sa - sr

@@ -19,28 +19,32 @@ import pandas as pd
 from pipeline.io import UserError
 from pipeline.schema import JOB, TEST_TABLE, default
 
-# The free parameters a calibration of each variant starts from, and the priors that
-# differ from "registry default, scale 1 in the sampling coordinate". `alpha` stays fixed:
-# element tests see `B0` and `alpha` only through `K = B0 (1-alpha)^(5/2)`
+
+# The free parameters a calibration of each model starts from, the priors that differ
+# from "registry default, registered scale in the sampling coordinate", and the fixed
+# values: each GSH variant registers its own (models.variants). `alpha` stays fixed
+# there: element tests see `B0` and `alpha` only through `K = B0 (1-alpha)^(5/2)`
 # (tests/test_facts.py), so freeing both adds a direction the data cannot see.
 # Hypoplasticity: all eight of its parameters are free; the index void ratios and the
 # critical friction angle are measured, so their priors are narrow (a few per cent) but
 # not fixed; h_s, n, alpha, beta have wide priors around middle values for quartz sands.
-FREE: dict[str, list[str]] = {
-    "seed": ["B0", "xi", "lambda", "lambda1"],
-    "alpha1": ["B0", "xi", "lambda", "lambda1", "alpha1"],
-    "hypoplastic": ["phi_c", "h_s", "n", "e_d0", "e_c0", "e_i0", "alpha", "beta"],
-}
-PRIORS: dict[str, dict[str, dict[str, float]]] = {
-    "seed": {},
-    # alpha1 enters as alpha1 u*:v* with u* ~ 1e-3: O(10-100) is needed to matter
-    "alpha1": {"alpha1": {"loc": 0.0, "scale": 30.0}},
-    "hypoplastic": {"phi_c": {"scale": 0.05}, "h_s": {"scale": 1.0}, "n": {"scale": 0.3},
-                    "e_d0": {"scale": 0.3}, "e_c0": {"scale": 0.05}, "e_i0": {"scale": 0.5},
-                    "alpha": {"scale": 0.5}, "beta": {"scale": 0.5}},
-}
-FIXED: dict[str, dict[str, float]] = {
-    "seed": {"alpha": 0.78, "alpha1": 0.0}, "alpha1": {"alpha": 0.78}, "hypoplastic": {}}
+def _tables() -> tuple[dict, dict, dict]:
+    from models.families import HYPOPLASTIC
+    from models.variants import VARIANTS
+
+    free = {n: list(v.free) for n, v in VARIANTS.items()}
+    priors = {n: dict(v.priors) for n, v in VARIANTS.items()}
+    fixed = {n: dict(v.fixed) for n, v in VARIANTS.items()}
+    free[HYPOPLASTIC] = ["phi_c", "h_s", "n", "e_d0", "e_c0", "e_i0", "alpha", "beta"]
+    priors[HYPOPLASTIC] = {
+        "phi_c": {"scale": 0.05}, "h_s": {"scale": 1.0}, "n": {"scale": 0.3},
+        "e_d0": {"scale": 0.3}, "e_c0": {"scale": 0.05}, "e_i0": {"scale": 0.5},
+        "alpha": {"scale": 0.5}, "beta": {"scale": 0.5}}
+    fixed[HYPOPLASTIC] = {}
+    return free, priors, fixed
+
+
+FREE, PRIORS, FIXED = _tables()
 E_I0_PER_E_C0 = 1.15  # Herle & Gudehus' rule for e_i0 when only e_max is known
 
 
@@ -120,7 +124,7 @@ def job_text(tpl: JobTemplate, tests: list[dict]) -> str:
         loc = tpl.prior_loc.get(n, pr.get("loc", REGISTRY[n].default))
         lines += ["", f"[params.priors.{n}]  # {REGISTRY[n].doc}",
                   f"loc = {_toml(float(loc))}  # prior median [{REGISTRY[n].unit}]",
-                  f"scale = {_toml(float(pr.get('scale', 1.0)))}  # sd in the sampling "
+                  f"scale = {_toml(float(pr.get('scale', REGISTRY[n].prior_scale)))}  # sd in the sampling "
                   "coordinate (docs/inputs.md)"]
     lines += ["", "[sampler]  # pass needs max r-hat <= 1.01, bulk ESS >= 400, no divergences"]
     lines += [f"{k} = {_toml(v)}  # {_meaning('sampler', k)}" for k, v in tpl.sampler.items()]

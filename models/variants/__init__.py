@@ -1,0 +1,29 @@
+"""Model variants: named additions to the seed's rate equations and stress.
+
+`seed` is the model of the seed paper; `alpha1` adds the [later GSH] term by which shear
+sustains compression; `friction`, `critical` and `lode` make its transport coefficients
+functions of the state, one mechanism each, every one building on the one before (their
+modules derive what each changes). What a variant may change is in `base`. Adding a
+variant is one module defining `VARIANT` plus one line below; the CLI, job checks,
+inference and reports list the variants from `VARIANTS`.
+"""
+
+from __future__ import annotations
+
+from . import alpha1, critical, friction, lode, seed
+from .base import Variant
+
+VARIANTS: dict[str, Variant] = {
+    m.VARIANT.name: m.VARIANT for m in (seed, alpha1, friction, critical, lode)
+}
+
+
+def get_variant(name: str) -> Variant:
+    """The variant called `name`; `ValueError` naming the choices otherwise."""
+    try:
+        return VARIANTS[name]
+    except KeyError:
+        raise ValueError(f"unknown model '{name}' (choose from {', '.join(VARIANTS)})") from None
+
+
+__all__ = ["VARIANTS", "Variant", "get_variant"]

@@ -1,0 +1,59 @@
+"""`lode`: `critical` plus a Lode-angle dependence, so that extension is weaker.
+
+Change (n2a): `1/tau = lambda (Delta_r/Delta) (1 + kappa s) T_g`, with the Lode measure
+of the elastic strain deviator
+
+    s = 3 sqrt(6) det(u*)/u_s^3  in [-1, 1]:  -1 in triaxial compression, +1 in extension
+
+(GSH signs: compressive strains are negative). `0 <= kappa < 1`.
+
+Why [derived]: steady shear has `u_s ~ 1/(1 + kappa s)`, so the steady stress ratio in
+extension is `(1-kappa)/(1+kappa)` times that in compression (Mohr-Coulomb's
+`(3 - sin phi)/(3 + sin phi)` is about 0.72 for `phi = 33 deg`, i.e. `kappa ~ 0.16`).
+The energy is unchanged (its convexity too) and `1/tau >= 0`, so dissipation stays
+non-negative. `s` is regularised at `u_s -> 0` (isotropic states), where it multiplies
+`u* = 0` anyway.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax import Array
+from jax.typing import ArrayLike
+
+from ..params import Params, ParamSpec
+from .base import Variant, deviator
+from .critical import PARAMS as CRITICAL_PARAMS
+from .critical import strain_rate, stress
+from .friction import pressure_scale
+
+PARAMS = (
+    *CRITICAL_PARAMS,
+    ParamSpec("kappa", "-", 0.0, 1.0, 0.15,
+              "Lode-angle weakening of extension, 1/tau ~ 1 + kappa s (variant 'lode')",
+              lower_open=False, upper_open=True, coordinate="logit"),
+)
+_REG = 1e-4  # s's regularisation, relative to Delta
+
+
+def lode_measure(u: Array) -> Array:
+    """`s = 3 sqrt(6) det(u*)/u_s^3`, regularised as `u_s^2 -> u_s^2 + (1e-4 Delta)^2`."""
+    dev = deviator(u)
+    us2 = jnp.sum(dev * dev) + (_REG * jnp.sum(u)) ** 2 + 1e-300
+    return 3.0 * 6.0**0.5 * jnp.prod(dev) / (us2 * jnp.sqrt(us2))
+
+
+def relaxation(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params) -> tuple[Array, Array]:
+    c = pressure_scale(u) * T_g
+    lam = p.lambda_ * (1.0 + p.extra["kappa"] * lode_measure(u))
+    return lam * c, p.lambda1 * c
+
+
+VARIANT = Variant(
+    "lode", "critical with 1/tau ~ (1 + kappa s), s the Lode measure of u*: extension "
+    "weaker than compression",
+    strain_rate=strain_rate, stress=stress, relaxation=relaxation,
+    uses=("alpha1",), params=PARAMS,
+    free=("B0", "xi", "lambda", "lambda1", "alpha1", "k_c", "h_c", "kappa"),
+    priors={"alpha1": {"loc": 30.0, "scale": 30.0}},
+)

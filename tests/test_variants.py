@@ -1,0 +1,161 @@
+"""Every GSH variant (models/variants/): energy consistency, an independent reference
+integration, finite-difference gradients, and the mechanism each one claims."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import models
+from models import energy, families, rates
+from models.terms import Terms
+from models.variants import VARIANTS
+
+from . import reference
+
+NEW = ("friction", "critical", "lode")
+# alpha1 of O(10) makes its term matter (u* ~ 1e-3); k_c, kappa at their defaults
+VALUES = {"alpha1": 12.0}
+REDUCED = dict(Tg="stationary", P_T=False, viscous=False)
+
+
+def _params(model, **extra):
+    return families.make(model, {**({} if model == "seed" else VALUES), **extra})
+
+
+def _random_states(rng, k=40):
+    """Principal elastic strains, densities and T_g inside the convex region."""
+    Delta = rng.uniform(5e-4, 6e-3, k)
+    ratio = rng.uniform(-0.8, 0.8, k)  # u_s/Delta, compression and extension
+    d = ratio * Delta * np.sqrt(1.5)  # u_r - u_a, with u_s^2 = 2 d^2/3
+    u_r = -Delta / 3 + d / 3
+    u_a = -Delta / 3 - 2 * d / 3
+    rho = rng.uniform(1300.0, 1600.0, k)
+    T_g = rng.uniform(1e-9, 1e-6, k)
+    return np.stack([u_r, u_r, u_a], 1), rho, T_g
+
+
+@pytest.mark.parametrize("model", list(VARIANTS))
+def test_energy_balance_pointwise(model):
+    """`sigma_added : v = pi : (d_t u)_added` for any `v` (reciprocity), and the dissipation
+    `pi : (d_t u - d_t u_reversible) >= 0` (the relaxation rates are non-negative)."""
+    p = _params(model)
+    terms = Terms(model=model, **REDUCED)
+    variant = VARIANTS[model]
+    rng = np.random.default_rng(3)
+    U, R, T = _random_states(rng)
+    for u, rho, T_g in zip(U, R, T, strict=True):
+        u = jnp.asarray(u)
+        pi = energy.elastic_stress(u, rho, p)
+        v = jnp.asarray(rng.normal(size=3)) * 1e-5
+        work = float(jnp.dot(variant.stress(u, pi, rho, p), v))
+        stored = float(jnp.dot(pi, variant.strain_rate(u, v, rho, p)))
+        assert work == pytest.approx(stored, rel=1e-10, abs=1e-30)
+        du = rates.elastic_strain_rate(u, v, rho, T_g, p, terms)
+        du_rev = rates.elastic_strain_rate(u, v, rho, 0.0, p, terms)
+        dissipation = float(jnp.dot(pi, du - du_rev))
+        assert dissipation > 0.0  # T_g > 0 and a compressed state: relaxation dissipates
+
+
+@pytest.mark.parametrize("model", ["alpha1", *NEW])
+@pytest.mark.parametrize(("kind", "p0", "e0", "direction"), [
+    ("drained_triaxial", 100.0, 0.75, "compression"),
+    ("drained_triaxial", 300.0, 0.90, "extension"),
+    ("undrained_triaxial", 200.0, 0.80, "compression"),
+])
+def test_agrees_with_reference_integration(model, kind, p0, e0, direction):
+    """The JAX integrator against the NumPy/SciPy reference written from the docstrings."""
+    p = _params(model)
+    n, eps_max = 31, (0.08 if kind == "drained_triaxial" else 0.01)
+    eps_a, eps_v, q = reference.run(p.to_dict(), kind, p0 * 1e3, e0, 2650.0, 1e-5, eps_max,
+                                    n, variant=model, direction=direction)
+    assert np.max(np.abs(q)) > 0.3 * p0 * 1e3  # a curve that developed shear
+    scene = models.make_scene(kind, p0, e0, axial_rate=1e-5, eps_a_max=eps_max, n=n,
+                              direction=direction, terms=Terms(model=model, **REDUCED))
+    res = models.simulate(p, scene, models.SolverConfig("rk4", substeps=16))
+    assert models.Status(int(res.status)) == models.Status.OK
+    np.testing.assert_allclose(np.abs(np.asarray(res.eps_a)), np.abs(eps_a), atol=1e-12)
+    err_q = np.max(np.abs(np.abs(np.asarray(res.q)) - np.abs(q))) / np.max(np.abs(q))
+    err_v = np.max(np.abs(np.asarray(res.eps_v) - eps_v))
+    assert err_q <= 1e-6, err_q
+    assert err_v <= 1e-8, err_v
+
+
+@pytest.mark.parametrize(("model", "name"), [("critical", "k_c"), ("critical", "h_c"),
+                                             ("lode", "kappa"), ("friction", "lambda1")])
+def test_gradient_of_own_parameter_matches_finite_differences(model, name):
+    p = _params(model)
+    scene = models.make_scene("drained_triaxial", 150.0, 0.8, eps_a_max=0.1, n=21,
+                              terms=Terms(model=model))
+
+    def loss(x):
+        r = models.simulate(p.with_values({name: x}), scene)
+        return jnp.sum(r.q[1:] / 1e5) + 100.0 * jnp.sum(r.eps_v)
+
+    x0 = float(p.value(name))
+    g = float(jax.grad(loss)(jnp.asarray(x0)))
+    h = 1e-5 * x0
+    fd = (float(loss(x0 + h)) - float(loss(x0 - h))) / (2 * h)
+    assert abs(g) > 0 and g == pytest.approx(fd, rel=1e-5)
+
+
+def _drained(model, p0, e0, direction="compression", eps_max=0.25, **extra):
+    scene = models.make_scene("drained_triaxial", p0, e0, eps_a_max=eps_max, n=101,
+                              direction=direction, terms=Terms(model=model))
+    r = models.simulate(_params(model, **extra), scene)
+    assert models.Status(int(r.status)) == models.Status.OK
+    return r
+
+
+def test_friction_steady_stress_ratio_does_not_depend_on_pressure():
+    """[derived in models/variants/friction.py]; `alpha1`'s ratio falls with pressure."""
+    runs = {(m, p0): _drained(m, p0, 0.9, alpha1=30.0)
+            for m in ("alpha1", "friction") for p0 in (50.0, 400.0)}
+    ratio = {m: [float(runs[m, p0].q[-1] / runs[m, p0].p[-1]) for p0 in (50.0, 400.0)]
+             for m in ("alpha1", "friction")}
+    assert ratio["friction"][0] == pytest.approx(ratio["friction"][1], rel=0.02)
+    assert ratio["alpha1"][1] < 0.9 * ratio["alpha1"][0]
+
+
+def test_critical_state_in_volume_peak_and_softening():
+    """Dense dilates with a peak and softening, loose contracts first; the volume rate dies
+    out and both end near one critical strength. Without the psi term (k_c -> 0): no peak."""
+    runs = {e0: _drained("critical", 100.0, e0, eps_max=0.4, alpha1=30.0, k_c=3.0)
+            for e0 in (0.66, 1.05)}
+    dense, loose = (np.asarray(runs[e].eps_v) for e in (0.66, 1.05))
+    q_dense, q_loose = (np.asarray(runs[e].q) for e in (0.66, 1.05))
+    assert dense[-1] < -0.05 and loose.max() > 0.003  # eps_v > 0 is compaction
+    rate = np.diff(dense) / np.diff(np.asarray(runs[0.66].eps_a))
+    assert rate[-1] < 0 and abs(rate[-1]) < 0.3 * np.max(np.abs(rate))  # dilation dies out
+    assert q_dense.max() > 1.3 * q_dense[-1]  # peak, then softening
+    assert q_dense.max() > 1.5 * q_loose.max()
+    assert q_dense[-1] == pytest.approx(q_loose[-1], rel=0.3)
+    flat = np.asarray(_drained("critical", 100.0, 0.66, eps_max=0.4, alpha1=30.0,
+                               k_c=1e-6).q)
+    assert flat.max() < 1.02 * flat[-1]
+
+
+def test_lode_extension_weaker_than_compression():
+    """Steady stress ratio in extension / compression ~ (1-kappa)/(1+kappa); `critical`
+    (kappa absent) gives nearly equal ratios."""
+    def ratio(model, direction, **extra):
+        r = _drained(model, 100.0, 0.8, direction, **extra)
+        return abs(float(r.q[-1] / r.p[-1]))
+
+    kappa = 0.2
+    ext = ratio("lode", "extension", kappa=kappa) / ratio("lode", "compression", kappa=kappa)
+    base = ratio("critical", "extension") / ratio("critical", "compression")
+    assert ext < 0.9 * base
+    assert ext / base == pytest.approx((1 - kappa) / (1 + kappa), rel=0.25)
+
+
+def test_variant_parameters_registered_and_checked():
+    assert set(families.registry("lode")) >= {"k_c", "h_c", "n_c", "kappa"}
+    assert "kappa" not in families.registry("critical")
+    with pytest.raises(models.ParamError, match="kappa"):
+        families.make("lode", {"kappa": 1.5})
+    with pytest.raises(models.ParamError, match="unknown parameter 'kappa'"):
+        families.make("critical", {"kappa": 0.1})
+    p = families.make("lode", {"kappa": 0.3})
+    assert p.to_dict()["kappa"] == pytest.approx(0.3)
+    assert float(p.with_values({"k_c": 2.0}).value("k_c")) == 2.0
