@@ -42,6 +42,20 @@ def own_specs(model: str) -> dict[str, ParamSpec]:
     return {} if is_hypoplastic(model) else VARIANTS[model].specs
 
 
+def foreign_parameter(model: str, values: Mapping[str, float],
+                      free: tuple[str, ...] | list[str] = ()) -> tuple[str, list[str]] | None:
+    """A parameter of the shared container that only other variants read (e.g. `alpha1`
+    for `seed`), set to a non-zero value or freed: `(name, the models that use it)`."""
+    if is_hypoplastic(model):
+        return None
+    users = {n: [m for m, v in VARIANTS.items() if n in v.uses]
+             for v in VARIANTS.values() for n in v.uses}
+    for name, models_ in sorted(users.items()):
+        if model not in models_ and (name in free or values.get(name, 0.0) not in (0, 0.0)):
+            return name, models_
+    return None
+
+
 def make(model: str, values: Mapping[str, float] | None = None):
     """The parameter container of `model` (`Params` or `HypoParams`) from canonical names,
     defaults for the rest; `ParamError` names a bad value."""

@@ -110,8 +110,11 @@ def load_params(path: str | Path, model: str = "seed") -> tuple[models.Params, b
     from models import families
 
     data = read_json(path)
-    if model == "seed" and data.get("alpha1", 0.0) not in (0, 0.0):
-        raise UserError(f"{path}: key 'alpha1' is used only by the model 'alpha1' (--model alpha1)")
+    foreign = families.foreign_parameter(model, data)
+    if foreign:
+        name, users = foreign
+        raise UserError(f"{path}: key '{name}' is used only by the models "
+                        f"{', '.join(users)} (--model {users[0]})")
     try:
         params = families.make(model, data)
     except ParamError as exc:

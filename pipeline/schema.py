@@ -221,13 +221,15 @@ def _table(rows: tuple[Key, ...], unit: bool = True) -> list[str]:
     return out
 
 
-def _parameter_rows(model: str = "seed") -> list[str]:
+def _parameter_rows(model: str = "seed", own: dict | None = None) -> list[str]:
     from models.families import registry
     from models.likelihood import coordinate
 
-    names = {"log": "log x", "logit1m": "logit(1 - alpha)", "identity": "x"}
+    names = {"log": "log x", "logit1m": "logit(1 - alpha)", "identity": "x",
+             "logit": "logit x"}
     rows = []
-    for n, s in registry(model).items():
+    specs = registry(model) if own is None else own
+    for n, s in specs.items():
         c = coordinate(n, (n,), model)
         d = "-" if s.default is None else f"`{s.default:g}`"
         rows.append(f"| `{n}` | {s.unit} | {d} | {names.get(c, c)} | {s.doc} |")
@@ -282,6 +284,17 @@ def render_markdown() -> str:
               "parameter alone; ratios and `log K` apply when their partner is free too).", "",
               "| name | unit | default | sampling coordinate | meaning |", "|---|---|---|---|---|"]
     lines += _parameter_rows()
+    from models.variants import VARIANTS
+
+    lines += ["", "### GSH variants (`models/variants/`)", "",
+              "| model | what it changes | frees in a new job |", "|---|---|---|"]
+    lines += [f"| `{n}` | {v.doc} | {', '.join(f'`{x}`' for x in v.free)} |"
+              for n, v in VARIANTS.items()]
+    for n, v in VARIANTS.items():
+        if v.params:
+            lines += ["", f"Parameters of `{n}` itself:", "",
+                      "| name | unit | default | sampling coordinate | meaning |",
+                      "|---|---|---|---|---|", *_parameter_rows(n, v.specs)]
     lines += ["", "### Hypoplasticity (`model = \"hypoplastic\"`)", "",
               "Von Wolffersdorff's parameters (`models/hypoplastic.py`); its `alpha` and `n` "
               "are not GSH's. With `e_c0` free, `e_d0` is sampled as `logit(e_d0/e_c0)` and "

@@ -87,6 +87,28 @@ def test_job_init_writes_a_job_that_runs_as_written(tmp_path):
     assert len(prob.scenes) == 2
 
 
+@pytest.mark.parametrize("model", ["friction", "critical", "lode"])
+def test_job_init_for_a_registered_variant(tmp_path, model):
+    """A variant's registered free set, own parameters and their priors reach the job and
+    the likelihood; the potential at the prior centre is finite on real sand."""
+    from models.likelihood import coordinate, make_potential
+    from models.variants import VARIANTS
+    from pipeline.calibration.infer import Objective, build_problem, latent_keys, prior_draws
+
+    table = _table(tmp_path, ROWS)
+    job = load_job(init_job(table, model, tmp_path / "j.toml", e_min=0.677, e_max=1.054))
+    assert list(job.free) == list(VARIANTS[model].free)
+    prob = build_problem(job)
+    for name, spec in VARIANTS[model].specs.items():
+        if name in job.free:
+            assert coordinate(name, job.free, model) == spec.coordinate
+            assert job.priors[name]["scale"] == pytest.approx(spec.prior_scale)
+    keys = latent_keys(prob)
+    obj = Objective(make_potential(prob.spec, prob.base, prob.groups, prob.obs), keys)
+    centre = prior_draws(prob, keys, 1, 0)[0]  # the prior medians
+    assert np.isfinite(obj(centre)[0])
+
+
 @pytest.mark.slow
 def test_job_init_gives_the_map_search_finite_starting_points(tmp_path):
     """`gsh infer` needs a finite potential at some of its screened starts (prior medians

@@ -58,10 +58,12 @@ def build_problem(job: Job) -> Problem:
 
     make_params = partial(families.make, job.model)
 
-    if job.model == "seed" and job.fixed.get("alpha1", 0.0) != 0.0:
-        raise UserError(f"{job.path}: 'alpha1' is used only by the model 'alpha1'")
-    if job.model == "seed" and "alpha1" in job.free:
-        raise UserError(f"{job.path}: 'alpha1' cannot be free with model 'seed'")
+    foreign = families.foreign_parameter(job.model, job.fixed, job.free)
+    if foreign:
+        name, users = foreign
+        how = "cannot be free" if name in job.free else "cannot be set"
+        raise UserError(f"{job.path}: '{name}' {how} with model '{job.model}' (used only "
+                        f"by the models {', '.join(users)})")
     try:
         base = make_params(job.fixed)
     except ParamError as exc:

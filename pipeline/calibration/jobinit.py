@@ -124,8 +124,8 @@ def job_text(tpl: JobTemplate, tests: list[dict]) -> str:
         loc = tpl.prior_loc.get(n, pr.get("loc", REGISTRY[n].default))
         lines += ["", f"[params.priors.{n}]  # {REGISTRY[n].doc}",
                   f"loc = {_toml(float(loc))}  # prior median [{REGISTRY[n].unit}]",
-                  f"scale = {_toml(float(pr.get('scale', REGISTRY[n].prior_scale)))}  # sd in the sampling "
-                  "coordinate (docs/inputs.md)"]
+                  f"scale = {_toml(float(pr.get('scale', REGISTRY[n].prior_scale)))}  "
+                  "# sd in the sampling coordinate (docs/inputs.md)"]
     lines += ["", "[sampler]  # pass needs max r-hat <= 1.01, bulk ESS >= 400, no divergences"]
     lines += [f"{k} = {_toml(v)}  # {_meaning('sampler', k)}" for k, v in tpl.sampler.items()]
     return "\n".join(lines) + "\n"

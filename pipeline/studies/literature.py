@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from models.families import MODELS
 from pipeline.calibration.jobinit import FREE, JobTemplate, index_values, job_text
 from pipeline.data.kfs import E_MAX, E_MIN, RHO_S
 
@@ -263,7 +264,7 @@ def by_test(dest: Path) -> pd.DataFrame:
     long = pd.concat(frames, ignore_index=True)
     wide = long.pivot_table(index=["set", "test", "kind", "role", "p0_kpa", "e0"],
                             columns="model", values="stress_rel_rmse").reset_index()
-    models_ = [m for m in ("seed", "alpha1", "hypoplastic") if m in wide.columns]
+    models_ = [m for m in MODELS if m in wide.columns]
     wide["best"] = wide[models_].idxmin(axis=1)
     order = {s: i for i, s in enumerate(SETS)}
 
