@@ -4,9 +4,9 @@ NumPy/SciPy only: closed-form stresses of w1 for C = 1 (DESIGN.md section 1, [de
 the stationary T_g of n9, a = 0, no viscous stress in the control. The GSH variants
 (`models/variants/`) are written out again here from their docstrings' formulas:
 `variant_coefficients` gives `alpha1`, `1/tau`, `1/tau1` per unit `T_g` for a state.
-Stress derivatives by complex step (exact to round-off); the drained condition d(sigma_r)/dt = 0 is solved for
-v_r with brentq; SciPy's Radau integrates at tight tolerance. It shares no code with the
-package (parameters come in as a plain dict).
+Stress derivatives by complex step (exact to round-off); the drained condition
+d(sigma_r)/dt = 0 is solved for v_r with brentq; SciPy's Radau integrates at tight
+tolerance. It shares no code with the package (parameters come in as a plain dict).
 """
 
 from __future__ import annotations
