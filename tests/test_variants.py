@@ -81,22 +81,26 @@ def test_agrees_with_reference_integration(model, kind, p0, e0, direction):
     assert err_v <= 1e-8, err_v
 
 
-@pytest.mark.parametrize(("model", "name"), [("critical", "k_c"), ("critical", "h_c"),
-                                             ("lode", "kappa"), ("friction", "lambda1")])
-def test_gradient_of_own_parameter_matches_finite_differences(model, name):
+@pytest.mark.parametrize(("model", "names"), [("friction", ("lambda1", "alpha1")),
+                                              ("critical", ("k_c", "h_c", "n_c")),
+                                              ("lode", ("kappa", "k_c"))])
+def test_gradient_of_own_parameters_matches_finite_differences(model, names):
     p = _params(model)
     scene = models.make_scene("drained_triaxial", 150.0, 0.8, eps_a_max=0.1, n=21,
                               terms=Terms(model=model))
 
     def loss(x):
-        r = models.simulate(p.with_values({name: x}), scene)
+        r = models.simulate(p.with_values(dict(zip(names, x, strict=True))), scene)
         return jnp.sum(r.q[1:] / 1e5) + 100.0 * jnp.sum(r.eps_v)
 
-    x0 = float(p.value(name))
-    g = float(jax.grad(loss)(jnp.asarray(x0)))
-    h = 1e-5 * x0
-    fd = (float(loss(x0 + h)) - float(loss(x0 - h))) / (2 * h)
-    assert abs(g) > 0 and g == pytest.approx(fd, rel=1e-5)
+    x0 = jnp.array([float(p.value(n)) for n in names])
+    value_and_grad = jax.jit(jax.value_and_grad(loss))
+    g = np.asarray(value_and_grad(x0)[1])
+    for i, name in enumerate(names):
+        h = 1e-5 * float(x0[i])
+        step = jnp.zeros_like(x0).at[i].set(h)
+        fd = (float(value_and_grad(x0 + step)[0]) - float(value_and_grad(x0 - step)[0])) / (2 * h)
+        assert abs(g[i]) > 0 and g[i] == pytest.approx(fd, rel=1e-5), name
 
 
 def _drained(model, p0, e0, direction="compression", eps_max=0.25, **extra):
