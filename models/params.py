@@ -195,12 +195,9 @@ def make_params(values: Mapping[str, float] | None = None,
     """
     values = dict(values or {})
     own = dict(own or {})
-    unknown = sorted(set(values) - set(REGISTRY) - set(own))
-    if unknown:
-        known = ", ".join([*REGISTRY, *own])
-        raise ParamError(f"unknown parameter '{unknown[0]}' (known: {known})")
-    extra = checked_values({k: v for k, v in values.items() if k in own}, own)
-    merged = checked_values({k: v for k, v in values.items() if k not in own}, REGISTRY)
+    checked = checked_values(values, {**REGISTRY, **own})
+    extra = {k: v for k, v in checked.items() if k in own}
+    merged = {k: v for k, v in checked.items() if k not in own}
     for name in CAP_NAMES:  # an omitted cap parameter: C = 1, the value is never used
         merged.setdefault(name, 1.0 if name == "Delta1" else 0.0)
     merged = {name: merged[name] for name in REGISTRY}
