@@ -25,9 +25,22 @@ Each prior is Normal in its coordinate: `loc` at the registry default (or the jo
 value), `scale` 1 (a factor e) unless the job sets one. Each test has its own scene
 (initial state from its metadata); all share the material parameters. Each test kind is
 compared on what it measures (`OBSERVED`: drained `q`, `eps_v`; undrained `q`, `p`;
-oedometric `sigma_a`); noise per channel is inferred, Gaussian or Student-t (robust). A
-failed solve adds `-inf` (a divergence for NUTS), its points are masked, and nothing
-becomes NaN.
+oedometric `sigma_a`); noise per channel is inferred, Gaussian or Student-t (robust).
+
+Noise scale (`ModelSpec.noise_scale`): `absolute`, one `sigma` per channel in the channel's
+unit; or `stress`, where a stress channel's `sigma` is a fraction of each test's stress
+level (its largest measured value, `noise_levels`), so a test at 400 kPa does not
+outweigh one at 50 kPa by the square of their stresses; `eps_v` stays absolute.
+
+A curve that reaches the yield edge (`Status.YIELD`: the elastic energy stops being
+convex, the control's stiffness goes singular) is continued as ideally plastic: its
+values are held at the last point before yield (`held_curves`). At the limit point the
+tangent stiffness vanishes, so the held curve joins the computed one without a jump in
+value, and the likelihood stays finite on both sides of the boundary where the yield
+strain crosses the end of the test, instead of a `-inf` wall that NUTS meets as
+divergences (`yield_edge = "plastic"`, the default; "reject" treats a yield as a failed
+solve). Any other failed solve (and a yield at the first point) adds `-inf` (a
+divergence for NUTS), its points are masked, and nothing becomes NaN.
 """
 
 from __future__ import annotations
@@ -48,6 +61,11 @@ from .scenes import Scene
 from .status import Status
 
 RATIO_OF = {"lambda1": "lambda", "zeta1": "eta1", "gamma1": "eta1"}
+NOISE_SCALES = ("absolute", "stress")
+YIELD_EDGES = ("plastic", "reject")
+# where the elastic solution ends: the energy's convexity limit, or a control that finds
+# no rates there (a limit point in a mixed stress-strain control)
+PLASTIC = (Status.YIELD, Status.CONTROL)
 
 
 def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:
@@ -110,6 +128,9 @@ class ModelSpec:
     student_df: float = 4.0
     sigma_q_kpa: float = 10.0  # half-normal scale of the q noise
     sigma_v: float = 0.005  # half-normal scale of the eps_v noise
+    noise_scale: str = "absolute"  # or "stress": stress noise relative to each test's level
+    yield_edge: str = "plastic"  # or "reject": a curve that yields adds -inf
+    sigma_rel: float = 0.05  # half-normal scale of a relative stress noise
     solver: tuple[tuple[str, object], ...] = ()  # overrides of each scene's default solver
     model: str = "seed"  # a GSH variant or "hypoplastic" (models.families)
 
@@ -119,6 +140,12 @@ class ModelSpec:
                 raise ValueError(f"unknown free parameter '{name}' of model '{self.model}'")
         if self.noise not in ("gaussian", "student"):
             raise ValueError(f"noise must be 'gaussian' or 'student', got {self.noise!r}")
+        if self.yield_edge not in YIELD_EDGES:
+            raise ValueError(f"yield_edge must be one of {', '.join(YIELD_EDGES)}, got "
+                             f"{self.yield_edge!r}")
+        if self.noise_scale not in NOISE_SCALES:
+            raise ValueError(f"noise_scale must be one of {', '.join(NOISE_SCALES)}, got "
+                             f"{self.noise_scale!r}")
 
 
 def solver_for(spec: ModelSpec, scene: Scene) -> SolverConfig:
@@ -233,19 +260,69 @@ def channels_of(groups) -> tuple[str, ...]:
     return tuple(c for c in CHANNELS if c in used)
 
 
+def held_curves(res, plastic: bool = True
+                ) -> tuple[jax.Array, jax.Array, dict[str, jax.Array]]:
+    """What the likelihood compares with data from a (batched) `Result`: `(ok, valid,
+    values)`, `ok` per curve, `valid` per point and the observable channels by name.
+
+    With `plastic`, a curve that yields after its first point is continued as ideally
+    plastic (module docstring): its points from `fail_index` on hold the state where it
+    failed, and the curve counts as usable. Any other failure leaves it unusable.
+    """
+    n = res.t.shape[-1]
+    yielded = jnp.isin(res.status, jnp.array(PLASTIC)) & (res.fail_index > 0) & plastic
+    ok = (res.status == Status.OK) | yielded
+    at = jnp.clip(res.fail_index, 0, n - 1)[..., None]
+    tail = yielded[..., None] & (jnp.arange(n) >= res.fail_index[..., None])
+
+    def hold(x: jax.Array) -> jax.Array:
+        # the solver holds the state where it failed (integrate.Result) at `fail_index`:
+        # the yield state itself to one substep; the point before it if that is not finite
+        held = jnp.take_along_axis(x, at, axis=-1)
+        before = jnp.take_along_axis(x, jnp.maximum(at - 1, 0), axis=-1)
+        return jnp.where(tail, jnp.where(jnp.isfinite(held), held, before), x)
+
+    valid = (res.valid | yielded[..., None]) & ok[..., None]
+    return ok, valid, {c: hold(ch.of(res)) for c, ch in CHANNELS.items()}
+
+
+def noise_levels(spec: ModelSpec, kind: str, data: dict[str, np.ndarray]
+                 ) -> dict[str, np.ndarray]:
+    """Per observed channel of a test kind: the factor on its noise scale for each test
+    (leading axes of `data`'s columns), 1 unless `spec.noise_scale == "stress"`, then the
+    test's largest measured absolute value of a stress channel (at least 1 kPa)."""
+    out = {}
+    for c in OBSERVED[kind]:
+        obs = np.asarray(data[CHANNELS[c].column], float)
+        if spec.noise_scale == "stress" and CHANNELS[c].unit == "kPa":
+            out[c] = np.maximum(np.max(np.abs(obs), axis=-1), 1.0)
+        else:
+            out[c] = np.ones(obs.shape[:-1])
+    return out
+
+
 def gsh_model(
     spec: ModelSpec,
     base: Params,
     groups: Sequence[tuple[Scene, list[int]]],
     data: Sequence[dict[str, np.ndarray]] | None = None,
+    levels: Sequence[dict[str, np.ndarray]] | None = None,
 ) -> None:
     """NumPyro model over the stacked scene groups of `stack_scenes`.
 
     Sites `<channel>_{g}` (`OBSERVED[kind]`: `q` [kPa], `eps_v`, `p` [kPa], `sigma_a`
     [kPa]) have shape (tests in group g, points); `data[g]` holds the observations by
     curve column on the scenes' output grids, `data=None` draws predictions. Each
-    channel has one noise scale shared by all tests.
+    channel has one noise scale shared by all tests, times each test's level
+    (`noise_levels`: from `data` unless `levels` gives them; a `stress` noise scale
+    drawing predictions needs `levels`).
     """
+    if levels is None:
+        if data is None and spec.noise_scale != "absolute":
+            raise ValueError("a relative noise scale needs each test's level to draw data")
+        levels = [noise_levels(spec, scene.kind, data[g]) if data is not None else
+                  {c: np.ones(len(idx)) for c in OBSERVED[scene.kind]}
+                  for g, (scene, idx) in enumerate(groups)]
     z = {n: numpyro.sample(f"z_{n}", dist.Normal(spec.priors[n].loc, spec.priors[n].scale))
          for n in spec.free}
     values = constrain(spec, z, base)
@@ -261,20 +338,31 @@ def gsh_model(
     for g, (scene, _) in enumerate(groups):
         solver = solver_for(spec, scene)
         res = jax.vmap(lambda s: simulate(p, s, solver))(scene)  # noqa: B023
-        ok = res.status == Status.OK
+        ok, valid, values = held_curves(res, spec.yield_edge == "plastic")
         n_failed = n_failed + jnp.sum(~ok)
         numpyro.factor(f"failed_{g}", jnp.where(jnp.all(ok), 0.0, -jnp.inf))
-        valid = res.valid & ok[:, None]
         for c in OBSERVED[scene.kind]:
             ch = CHANNELS[c]
-            mean = jnp.where(valid, ch.of(res), 0.0)
+            mean = jnp.where(valid, values[c], 0.0)
             obs = None if data is None else data[g][ch.column]
-            numpyro.sample(f"{c}_{g}", _noise(spec, mean, sigma[c]).mask(valid), obs=obs)
+            scale = sigma[c] * jnp.asarray(levels[g][c])[:, None]
+            numpyro.sample(f"{c}_{g}", _noise(spec, mean, scale).mask(valid), obs=obs)
     numpyro.deterministic("n_failed", n_failed)
 
 
 def _sigma_prior(spec: ModelSpec, c: str) -> float:
+    if spec.noise_scale == "stress" and CHANNELS[c].unit == "kPa":
+        return spec.sigma_rel
     return {"q": spec.sigma_q_kpa, "eps_v": spec.sigma_v}.get(c, CHANNELS[c].sigma_prior)
+
+
+def noise_unit(spec: ModelSpec, sigma_name: str) -> str:
+    """The unit of the noise site `sigma_name` (a fraction of the test's level where the
+    noise is relative)."""
+    c = next(c for c, ch in CHANNELS.items() if ch.sigma == sigma_name)
+    if spec.noise_scale == "stress" and CHANNELS[c].unit == "kPa":
+        return "- (of the test's largest measured value)"
+    return CHANNELS[c].unit
 
 
 def _noise(spec: ModelSpec, mean: jax.Array, sigma: jax.Array) -> dist.Distribution:
@@ -310,9 +398,11 @@ def make_potential(spec: ModelSpec, base: Params, groups, data):
     """`-log p(latent | data)` in unconstrained coordinates (with the log-scale Jacobian)."""
     from numpyro.infer.util import log_density
 
+    levels = [noise_levels(spec, scene.kind, data[g]) for g, (scene, _) in enumerate(groups)]
+
     def potential(latent: dict[str, jax.Array]) -> jax.Array:
-        lp, _ = log_density(gsh_model, (spec, base, groups), {"data": data},
-                            model_values(latent))
+        lp, _ = log_density(gsh_model, (spec, base, groups),
+                            {"data": data, "levels": levels}, model_values(latent))
         lp = lp + sum(v for k, v in latent.items() if k.startswith("log_sigma"))
         return jnp.where(jnp.isfinite(lp), -lp, jnp.inf)
 
@@ -327,9 +417,9 @@ def curves(spec: ModelSpec, base: Params, groups, latent: dict[str, jax.Array]):
     for scene, _ in groups:
         solver = solver_for(spec, scene)
         res = jax.vmap(lambda s: simulate(p, s, solver))(scene)  # noqa: B023
-        valid = res.valid & (res.status == Status.OK)[:, None]
-        out.append(({c: jnp.where(valid, CHANNELS[c].of(res), 0.0)
-                     for c in OBSERVED[scene.kind]}, valid))
+        _, valid, values = held_curves(res, spec.yield_edge == "plastic")
+        out.append(({c: jnp.where(valid, values[c], 0.0) for c in OBSERVED[scene.kind]},
+                    valid))
     return out
 
 

@@ -17,7 +17,7 @@ from typing import Any
 
 from models.families import MODELS
 from models.integrate import SOLVERS
-from models.likelihood import CHANNELS, OBSERVED
+from models.likelihood import CHANNELS, NOISE_SCALES, OBSERVED, YIELD_EDGES
 from models.scenes import KINDS
 
 REQUIRED = object()  # the default of a key that must be given
@@ -87,6 +87,14 @@ JOB: dict[str, tuple[Key, ...]] = {
             "resampled to this many evenly spaced axial strains (>= 5)"),
         Key("noise", "string", "gaussian", "noise model per channel: Gaussian, or a robust "
             "Student-t with 4 degrees of freedom", choices=("gaussian", "student")),
+        Key("noise_scale", "string", "absolute", "the stress channels' noise: one scale "
+            "in kPa for all tests (`absolute`), or a fraction of each test's largest measured "
+            "stress (`stress`), so high-pressure tests do not dominate the fit; `eps_v` "
+            "stays absolute", choices=NOISE_SCALES),
+        Key("yield_edge", "string", "plastic", "a curve that reaches the yield edge (the "
+            "energy's convexity limit) inside a test: continued as ideally plastic, its "
+            "values held where it yields (`plastic`), or a failed solve with likelihood 0 "
+            "(`reject`)", choices=YIELD_EDGES),
         Key("description", "string", None, "free text, shown in the report"),
     ),
     "tests": (

@@ -149,6 +149,8 @@ def test_truth_inside_the_94_percent_interval(tiny_run):
 
 @pytest.mark.slow
 def test_failed_solve_is_an_infinite_potential_not_nan(tiny_run):
+    from dataclasses import replace
+
     from models.likelihood import make_potential
     from pipeline.calibration.infer import build_problem
 
@@ -158,6 +160,10 @@ def test_failed_solve_is_an_infinite_potential_not_nan(tiny_run):
     good = {"z_lambda": jnp.log(95.0), "z_lambda1": jnp.log(11.0 / 95.0),
             "log_sigma_q": jnp.log(3.0), "log_sigma_v": jnp.log(5e-4)}
     assert np.isfinite(float(pot(good)))
-    # almost no relaxation: the state is driven beyond the convex region (yield)
+    # almost no relaxation: the state is driven beyond the convex region (yield); held as
+    # ideally plastic it is a poor fit, rejected it is a failed solve
     bad = {**good, "z_lambda": jnp.log(1e-3)}
-    assert float(pot(bad)) == np.inf
+    assert float(pot(good)) + 1e3 < float(pot(bad)) < np.inf
+    reject = make_potential(replace(prob.spec, yield_edge="reject"), prob.base, prob.groups,
+                            prob.obs)
+    assert float(reject(bad)) == np.inf

@@ -181,8 +181,15 @@ map_steps = 20
     html_text = (out / "report.html").read_text()
     assert "TMD3" in html_text and str(tmp_path) not in html_text
     assert str(tmp_path) not in (out / "params_fitted.json").read_text()
+    # whole-test LOO: one unit per fitted test, its log-likelihood summed over channels
     loo, _ = loo_table(out)
-    assert loo.n_data_points == 2 * 11
+    assert loo.n_data_points == len(job.tests) == 1
+    from pipeline.studies.literature import test_loglik
+
+    ll = az.from_netcdf(str(out / "posterior.nc")).log_likelihood
+    summed = np.asarray(ll["q_0"].values).sum(-1) + np.asarray(ll["eps_v_0"].values).sum(-1)
+    np.testing.assert_allclose(test_loglik(az.from_netcdf(str(out / "posterior.nc")))[..., 0],
+                               summed, rtol=1e-12)
     # a run's report is redrawn from its posterior alone (after a change of report code)
     from pipeline.calibration.report import redraw
 
@@ -199,7 +206,8 @@ def test_a_model_that_cannot_describe_a_test_is_reported_not_sampled(tmp_path):
     """Where every starting point has a test whose solve fails, the run stops with one line
     naming the test, the failure and where it happens, and writes no output folder. The
     prior is pinned (scale 1e-6) at a point where the seed model is checked to leave the
-    convex region on TMU5 (undrained shear, DESIGN.md section 1)."""
+    convex region on TMU5 (undrained shear, DESIGN.md section 1), and the job rejects
+    curves that yield (`yield_edge = "reject"`; held as plastic they would be finite)."""
     import models
     from pipeline.calibration.infer import run_job
     from pipeline.calibration.job import load_job
@@ -213,6 +221,7 @@ def test_a_model_that_cannot_describe_a_test_is_reported_not_sampled(tmp_path):
 name = "kfs-undrained-seed-smoke"
 model = "seed"
 points = 11
+yield_edge = "reject"
 [[tests]]
 name = "TMU5"
 file = "{KFS}/curves/TMU5.csv"
@@ -239,27 +248,36 @@ map_starts = 8
 
 def test_merge_comparison_keeps_other_models_and_pairs_the_standard_error(tmp_path):
     """Rows of a model run now replace its old row; ranks and differences are recomputed
-    from elpd; the difference's standard error is the paired one where both jobs' pointwise
-    LOO is there, and left empty where it is not."""
-    from pipeline.studies.literature import merge_comparison
+    from elpd; the difference's standard error is the paired one where both jobs' per-test
+    LOO is there, and left empty where it is not; a row of an earlier version's point-wise
+    LOO (no `loo_unit`) is ranked apart, never against whole-test ELPDs."""
+    from pipeline.studies.literature import LOO_FILE, merge_comparison
 
     rng = np.random.default_rng(1)
-    a, b = rng.normal(-3, 1, 50), rng.normal(-2, 1, 50)
+    a, b, c = rng.normal(-3, 1, 50), rng.normal(-2, 1, 50), rng.normal(-4, 1, 50)
     for model, x in (("alpha1", a), ("hypoplastic", b)):
         d = tmp_path / f"kfs-drained-{model}"
         d.mkdir()
-        pd.DataFrame({"elpd_i": x, "pareto_k": 0.1}).to_csv(d / "loo_pointwise.csv")
+        pd.DataFrame({"elpd_i": x, "pareto_k": 0.1}).to_csv(d / LOO_FILE)
     old = pd.DataFrame([
-        {"set": "drained", "model": "seed", "elpd_loo": -900.0, "se": 9.0},
-        {"set": "drained", "model": "alpha1", "elpd_loo": a.sum(), "se": 1.0},
-        {"set": "drained", "model": "hypoplastic", "elpd_loo": -5000.0, "se": 1.0}])
+        {"set": "drained", "model": "seed", "elpd_loo": -900.0, "se": 9.0},  # point-wise
+        {"set": "drained", "model": "friction", "elpd_loo": c.sum(), "se": 9.0,
+         "loo_unit": "test"},
+        {"set": "drained", "model": "alpha1", "elpd_loo": a.sum(), "se": 1.0,
+         "loo_unit": "test"},
+        {"set": "drained", "model": "hypoplastic", "elpd_loo": -5000.0, "se": 1.0,
+         "loo_unit": "test"}])
     new = pd.DataFrame([{"set": "drained", "model": "hypoplastic", "elpd_loo": b.sum(),
-                         "se": 1.0}])
+                         "se": 1.0, "loo_unit": "test"}])
     out = merge_comparison(old, new, tmp_path).set_index("model")
-    assert list(out.sort_values("rank").index) == ["hypoplastic", "alpha1", "seed"]
+    by_test = out[out.loo_unit == "test"]
+    assert list(by_test.sort_values("rank").index) == ["hypoplastic", "alpha1", "friction"]
     assert out.loc["hypoplastic", "elpd_loo"] == pytest.approx(b.sum())  # the new row
     assert out.loc["alpha1", "elpd_diff"] == pytest.approx(b.sum() - a.sum())
     diff = b - a
     se = np.sqrt(np.sum((diff - diff.mean()) ** 2))  # sqrt(n var) written out
     assert out.loc["alpha1", "dse"] == pytest.approx(se)
-    assert np.isnan(out.loc["seed", "dse"])  # no pointwise LOO for seed
+    assert np.isnan(out.loc["friction", "dse"])  # no per-test LOO file for friction
+    # the point-wise row stands alone: first of its unit, no difference to anything
+    assert out.loc["seed", "loo_unit"] == "point" and out.loc["seed", "rank"] == 0
+    assert out.loc["seed", "elpd_diff"] == 0.0

@@ -80,7 +80,8 @@ def build_problem(job: Job) -> Problem:
     values = base.to_dict()
     priors = {n: Prior(to_coordinate(n, values[n], job.free, values, job.model),
                        float(job.priors.get(n, {}).get("scale", 1.0))) for n in job.free}
-    spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise, model=job.model,
+    spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise,
+                     noise_scale=job.noise_scale, yield_edge=job.yield_edge, model=job.model,
                      solver=tuple(sorted(job.solver.items())))
     scenes, data, curves = [], [], []
     for t in job.tests:

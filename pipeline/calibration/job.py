@@ -14,6 +14,7 @@ from typing import Any
 
 from models.families import MODELS, registry
 from models.integrate import SOLVERS
+from models.likelihood import NOISE_SCALES, YIELD_EDGES
 from pipeline.io import UserError, read_text
 from pipeline.schema import JOB, SCENE_KINDS, default, keys
 
@@ -51,6 +52,8 @@ class Job:
     priors: dict[str, dict[str, float]]
     points: int = default("job", "points")
     noise: str = default("job", "noise")
+    noise_scale: str = default("job", "noise_scale")
+    yield_edge: str = default("job", "yield_edge")
     sampler: dict[str, Any] = field(default_factory=dict)
     solver: dict[str, Any] = field(default_factory=dict)  # overrides of the scene defaults
     source: str = ""  # the parsed document, canonical: what a checkpoint must match
@@ -94,6 +97,14 @@ def _num(path: Path, key: str, value: Any, positive: bool = True) -> float:
     return float(value)
 
 
+def _choice(path: Path, table: dict, key: str, choices: tuple[str, ...]) -> str:
+    value = table.get(key, default("job", key))
+    if value not in choices:
+        raise UserError(f"{path}: key 'job.{key}' must be one of {', '.join(choices)}, "
+                        f"not {value!r}")
+    return value
+
+
 def load_job(path: str | Path, output: str | Path | None = None) -> Job:
     """Parse and check a job file; relative data paths are taken from the job's folder."""
     path = Path(path)
@@ -124,6 +135,8 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
     noise = j.get("noise", default("job", "noise"))
     if noise not in ("gaussian", "student"):
         raise UserError(f"{path}: key 'job.noise' must be 'gaussian' or 'student'")
+    noise_scale, yield_edge = (_choice(path, j, k, c) for k, c in (
+        ("noise_scale", NOISE_SCALES), ("yield_edge", YIELD_EDGES)))
     points = j.get("points", default("job", "points"))
     if not isinstance(points, int) or points < 5:
         raise UserError(f"{path}: key 'job.points' must be an integer >= 5")
@@ -195,5 +208,6 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
     out = Path(output) if output else Path(j.get("output", f"runs/{j.get('name', path.stem)}"))
     return Job(path=path, name=j.get("name", path.stem), model=model, output=out,
                tests=tests, free=list(free), fixed={k: float(v) for k, v in fixed.items()},
-               priors=priors, points=points, noise=noise, sampler=sampler, solver=solver,
+               priors=priors, points=points, noise=noise, noise_scale=noise_scale,
+               yield_edge=yield_edge, sampler=sampler, solver=solver,
                source=json.dumps(doc, sort_keys=True, default=str), holdout=holdout)

@@ -3,8 +3,11 @@
 For each test: the model curve of every posterior draw (no noise), its median and 94 %
 band (what the model says), the 94 % predictive band (the model plus the inferred noise:
 where a new measurement would fall), the RMSE of the median curve, that RMSE relative to
-the test's peak measured stress, the share of data inside the predictive band, and the
-share of draws whose solve failed. A test that fails in every draw has no curve: its RMSE
+the test's peak measured stress, the share of data inside the predictive band, the
+share of draws whose solve failed, and the test's log predictive density `lpd` (the log of
+the posterior mean of the likelihood of the whole curve, every channel together; of a
+held-out test, an honest out-of-sample score; a yielding curve held as in the
+likelihood, `models.likelihood.held_curves`). A test that fails in every draw has no curve: its RMSE
 is infinite and its coverage 0, so it counts as failed in every aggregate instead of
 dropping out of it. One function serves `report.html` of `gsh infer` and the studies.
 """
@@ -44,8 +47,9 @@ def predictive(prob, posterior, tests, draws: int = 200, seed: int = 0) -> list[
     `posterior` is the ArviZ posterior (canonical names and noise scales, chain x draw);
     `draws` of it are simulated, one compiled vmapped call per test.
     """
-    from models.likelihood import CHANNELS, OBSERVED
-    from models.status import Status
+    from scipy.special import logsumexp
+
+    from models.likelihood import CHANNELS, OBSERVED, held_curves, noise_levels, pointwise_loglik
     from pipeline.calibration.infer import scene_of_test, simulate_draws
 
     rng = np.random.default_rng(seed)
@@ -60,7 +64,8 @@ def predictive(prob, posterior, tests, draws: int = 200, seed: int = 0) -> list[
     for t in tests:
         scene, _, r = scene_of_test(prob.job, t, prob.base, prob.spec)
         res = simulate_draws(prob, scene, vals)
-        good = np.asarray(res.status == Status.OK)
+        ok, valid, values = held_curves(res, prob.spec.yield_edge == "plastic")
+        good = np.asarray(ok)
         chans = OBSERVED[t.kind]
         eps_a = r.eps_a.to_numpy()
         row = {"test": t.name, "kind": t.kind, "p0_kpa": t.p0_kpa, "e0": t.e0,
@@ -70,8 +75,12 @@ def predictive(prob, posterior, tests, draws: int = 200, seed: int = 0) -> list[
                "e_grid": (1 + t.e0) * np.exp(-eps_a) - 1,
                "e_data": r["e"].to_numpy() if "e" in r else None}
         data = {c: r[CHANNELS[c].column].to_numpy() for c in chans}
-        means = {c: np.asarray(CHANNELS[c].of(res)) for c in chans}
-        sig = {c: flat(CHANNELS[c].sigma) for c in chans}
+        means = {c: np.asarray(values[c]) for c in chans}
+        level = noise_levels(prob.spec, t.kind, {CHANNELS[c].column: data[c] for c in chans})
+        sig = {c: flat(CHANNELS[c].sigma) * level[c] for c in chans}
+        ll = sum(np.sum(np.where(np.asarray(valid), np.asarray(pointwise_loglik(
+            prob.spec, means[c], sig[c][:, None], data[c])), 0.0), axis=1) for c in chans)
+        row["lpd"] = float(logsumexp(np.where(good, ll, -np.inf)) - np.log(len(good)))
         out.append(_summarise(row, chans, data, means, sig, good, rng))
     return out
 
@@ -88,7 +97,8 @@ def metrics_frame(preds: list[dict], fitted: set[str]) -> pd.DataFrame:
                "e0": p["e0"], "failed_share": p["failed_share"],
                "stress_channel": first, "stress_rmse_kpa": p.get(f"{first}_rmse", np.nan),
                "stress_coverage": p.get(f"{first}_coverage", np.nan),
-               "stress_rel_rmse": p.get(f"{first}_rel_rmse", np.nan)}
+               "stress_rel_rmse": p.get(f"{first}_rel_rmse", np.nan),
+               "lpd": p.get("lpd", np.nan)}
         for c in ("q", "eps_v", "p", "sigma_a"):
             row[f"{c}_rmse"] = p.get(f"{c}_rmse", np.nan)
             row[f"{c}_coverage"] = p.get(f"{c}_coverage", np.nan)
@@ -115,6 +125,8 @@ def aggregate(metrics: pd.DataFrame) -> dict:
     out["eps_v_coverage_heldout"] = float(drained.eps_v_coverage.mean()) if len(drained) \
         else np.nan
     out["heldout_failed_share"] = float(held.failed_share.mean()) if len(held) else np.nan
+    # the held-out tests' summed log predictive density: out of sample, no PSIS involved
+    out["lpd_heldout"] = float(held.lpd.sum()) if len(held) and "lpd" in held else np.nan
     return out
 
 

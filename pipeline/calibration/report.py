@@ -37,6 +37,7 @@ def build_datatree(prob, samples: dict, extra: dict, key):
         constrain,
         curves,
         model_values,
+        noise_levels,
         noise_names,
         pointwise_loglik,
     )
@@ -64,10 +65,11 @@ def build_datatree(prob, samples: dict, extra: dict, key):
         means, valid = sims[g]
         valid = np.asarray(valid)[:, row]
         failed += ~np.all(valid, axis=1)
+        level = noise_levels(spec, t.kind, prob.data[i])
         for j, c in enumerate(OBSERVED[t.kind]):
             ch = CHANNELS[c]
             mean = np.asarray(means[c])[:, row]
-            sig = np.asarray(vals[ch.sigma])[:, None]
+            sig = np.asarray(vals[ch.sigma])[:, None] * level[c]
             site = f"{c}_{i}"
             obs = np.asarray(prob.data[i][ch.column])
             dims[site] = [f"point_{i}"]
@@ -92,7 +94,7 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
     import arviz as az
 
     from models.families import registry
-    from models.likelihood import CHANNELS, coordinate, noise_names
+    from models.likelihood import coordinate, noise_names, noise_unit
 
     REGISTRY = registry(prob.spec.model)
 
@@ -140,14 +142,14 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
                 "mean": float(np.mean(k)), "sd": float(np.std(k)),
                 "hdi94": [float(v) for v in np.exp(az.hdi(z, prob=0.94))], "unit": "Pa",
                 "posterior_to_prior_width": width_ratio, **constraint(width_ratio, diag)}}
-    units = {ch.sigma: ch.unit for ch in CHANNELS.values()}
     for n in noise:
         x = np.asarray(dt.posterior[n].values).ravel()
         fitted["noise"][n] = {"median": float(np.median(x)), "mean": float(np.mean(x)),
                               "sd": float(np.std(x)),
                               "hdi94": [float(summ.loc[n, "hdi94_lb"]),
                                         float(summ.loc[n, "hdi94_ub"])],
-                              "unit": units[n], "r_hat": float(summ.loc[n, "r_hat"]),
+                              "unit": noise_unit(prob.spec, n),
+                              "r_hat": float(summ.loc[n, "r_hat"]),
                               "ess_bulk": float(summ.loc[n, "ess_bulk"])}
     fitted["fixed"] = {k: v for k, v in prob.base.to_dict().items() if k not in names}
     job = prob.job

@@ -6,8 +6,10 @@ with its standard error and Pareto-k counts), posterior predictive 94 % bands an
 for every fitted and held-out test, held-out coverage, prior against posterior width; and
 the comparison of the models fitted to the same data (`az.compare`): the GSH variants and
 hypoplasticity, the baseline. `--merge` adds the jobs run now to the tables already in
-the report folder (their pointwise LOO is kept in `loo_pointwise.csv`, so differences
-between jobs run at different times keep their paired standard error).
+the report folder (their whole-test LOO is kept in `loo_by_test.csv`, so differences
+between jobs run at different times keep their paired standard error). LOO leaves out
+one whole test at a time (`loo_table`); tables of earlier versions, whose LOO left out
+single points, are marked `loo_unit = point` and ranked apart.
 
 Choices that are not fitted (stated in the jobs and the report):
 - `rho_cp`, `rho_lp` from the index void ratios, `rho_s/(1+e_min)` and `rho_s/(1+e_max)`;
@@ -34,6 +36,7 @@ from pipeline.data.kfs import E_MAX, E_MIN, RHO_S
 ROOT = Path(__file__).resolve().parents[2]
 KFS_DIR = ROOT / "data" / "literature" / "kfs"
 JOBS_DIR = ROOT / "data" / "jobs"
+LOO_FILE = "loo_by_test.csv"  # per job: each fitted test's elpd_i and Pareto k
 
 DRAINED_FIT = ("TMD2", "TMD4", "TMD7", "TMD9", "TMD12", "TMD14", "TMD17", "TMD19", "TMD22",
                "TMD24")
@@ -96,17 +99,32 @@ def write_jobs() -> list[Path]:
     return out
 
 
+def test_loglik(dt) -> np.ndarray:
+    """Each fitted test's summed log-likelihood (every channel, every point), shape
+    (chain, draw, test): the unit of whole-test leave-one-out. The sites of test `i` are
+    `<channel>_<i>` (`report.build_datatree`)."""
+    ll = dt.log_likelihood
+    by_test: dict[int, np.ndarray] = {}
+    for v in ll.data_vars:
+        i = int(str(v).rsplit("_", 1)[1])
+        a = np.asarray(ll[v].values)
+        by_test[i] = by_test.get(i, 0.0) + a.reshape(a.shape[0], a.shape[1], -1).sum(axis=-1)
+    return np.stack([by_test[i] for i in sorted(by_test)], axis=-1)
+
+
 def loo_table(run_dir: Path):
-    """PSIS-LOO over every observed point (every channel of every fitted test together);
-    returns the ELPDData and the DataTree it was computed from."""
+    """Whole-test PSIS-LOO: each fitted test's summed log-likelihood left out at once
+    (`test_loglik`). Points of one curve are not exchangeable (neighbours share the
+    model's error), so point-wise LOO over the resampled points is overconfident; a
+    high Pareto k of a test means its own fit leans on it, and its `elpd_i` is then
+    unreliable (counted in `pareto_k_bad`; the held-out tests' `lpd_heldout` is the
+    check that needs no importance sampling). Returns the ELPDData and the DataTree it
+    was computed from."""
     import arviz as az
 
     dt = az.from_netcdf(str(run_dir / "posterior.nc"))
-    ll = dt.log_likelihood
-    arrs = [np.asarray(ll[v].values) for v in ll.data_vars]
-    joint = np.concatenate([a.reshape(a.shape[0], a.shape[1], -1) for a in arrs], axis=-1)
     post = {v: np.asarray(dt.posterior[v].values) for v in dt.posterior.data_vars}
-    tree = az.from_dict({"posterior": post, "log_likelihood": {"all": joint}})
+    tree = az.from_dict({"posterior": post, "log_likelihood": {"all": test_loglik(dt)}})
     return az.loo(tree, var_name="all", pointwise=True), tree
 
 
@@ -166,13 +184,20 @@ def report_job(name: str, run_dir: Path, dest: Path, redraw: bool = True) -> dic
 
 def _job_row(name: str, job, run_dir: Path, metrics: pd.DataFrame,
              dest: Path | None = None) -> dict:
+    import arviz as az
+
     loo, _ = loo_table(run_dir)
-    k = np.asarray(loo.pareto_k)
-    if dest is not None:  # kept, so a later model can be compared point by point (merge)
+    k = np.asarray(loo.pareto_k).ravel()
+    obs = az.from_netcdf(str(run_dir / "posterior.nc")).observed_data
+    n_points = int(sum(np.asarray(obs[v].values).size for v in obs.data_vars))
+    if dest is not None:  # kept, so a later model can be compared test by test (merge)
         from pipeline.io import atomic_write
 
-        pw = pd.DataFrame({"elpd_i": np.asarray(loo.elpd_i).ravel(), "pareto_k": k.ravel()})
-        atomic_write(dest / "loo_pointwise.csv", lambda t: pw.to_csv(t, index=False))
+        pw = pd.DataFrame({"test": [t.name for t in job.tests],
+                           "elpd_i": np.asarray(loo.elpd_i).ravel(), "pareto_k": k})
+        atomic_write(dest / LOO_FILE, lambda t: pw.to_csv(t, index=False))
+        stale = dest / "loo_pointwise.csv"  # the point-wise LOO of earlier versions
+        stale.unlink(missing_ok=True)
     diag = json.loads((run_dir / "diagnostics.json").read_text())
     from pipeline.calibration.predict import aggregate
 
@@ -181,8 +206,8 @@ def _job_row(name: str, job, run_dir: Path, metrics: pd.DataFrame,
             "ess_bulk_min": diag["ess_bulk_min"], "divergences": diag["divergences"],
             "elpd_loo": float(loo.elpd), "elpd_loo_se": float(loo.se),
             "p_loo": float(loo.p), "pareto_k_threshold": float(loo.good_k),
-            "pareto_k_bad": int(np.sum(k > loo.good_k)),
-            "points": int(k.size), **aggregate(metrics),
+            "pareto_k_bad": int(np.sum(k > loo.good_k)), "loo_unit": "test",
+            "points": n_points, "loo_tests": int(k.size), **aggregate(metrics),
             "sampling_s": diag["sampling_seconds"]}
 
 
@@ -210,9 +235,10 @@ def compare_variants(runs: dict[str, Path]) -> pd.DataFrame:
         named = {JOBS[j][1]: loo_table(runs[j])[1] for j in runs if JOBS[j][0] == set_name}
         if len(named) < 2:
             continue
-        cmp = az.compare(named, var_name="all")  # PSIS-LOO
+        cmp = az.compare(named, var_name="all")  # whole-test PSIS-LOO
         for model, r in cmp.iterrows():
-            rows.append({"set": set_name, "model": model, "rank": int(r["rank"]),
+            rows.append({"set": set_name, "model": model, "loo_unit": "test",
+                         "rank": int(r["rank"]),
                          "elpd_loo": float(r["elpd"]), "se": float(r["se"]),
                          "p_loo": float(r["p"]), "elpd_diff": float(r["elpd_diff"]),
                          "dse": float(r["dse"]), "p_worse": r.get("p_worse"),
@@ -225,21 +251,27 @@ def merge_comparison(old: pd.DataFrame, new: pd.DataFrame, dest: Path) -> pd.Dat
 
     Ranks and `elpd_diff` are recomputed per set from `elpd_loo`; the standard error of a
     difference (`dse`) is the paired one, `sqrt(n var(elpd_i - elpd_j))`, where both jobs'
-    `loo_pointwise.csv` are in `dest` (same points, same order), else left empty.
+    `LOO_FILE` are in `dest` (same tests, same order), else left empty. Rows of one set
+    are ranked only against rows of the same `loo_unit` (`test`; `point` for tables of
+    earlier versions): ELPDs over different units are not comparable.
     """
     if len(new):
         old = old[~old.set_index(["set", "model"]).index.isin(
             new.set_index(["set", "model"]).index)]
     both = pd.concat([old, new], ignore_index=True)
+    both["loo_unit"] = (both["loo_unit"] if "loo_unit" in both else pd.Series(
+        index=both.index, dtype=object)).fillna("point")
     out = []
     order = {s: i for i, s in enumerate(SETS)}
-    for _, g in sorted(both.groupby("set", sort=False), key=lambda x: order.get(x[0], 99)):
+    units = {"test": 0, "point": 1}
+    for _, g in sorted(both.groupby(["set", "loo_unit"], sort=False),
+                       key=lambda x: (order.get(x[0][0], 99), units.get(x[0][1], 9))):
         set_name = g.set.iloc[0]
         g = g.sort_values("elpd_loo", ascending=False).reset_index(drop=True)
         best = g.iloc[0]
         pw = {}
         for m in g.model:
-            f = dest / f"kfs-{set_name}-{m}" / "loo_pointwise.csv"
+            f = dest / f"kfs-{set_name}-{m}" / LOO_FILE
             pw[m] = pd.read_csv(f).elpd_i.to_numpy() if f.is_file() else None
         for i, r in g.iterrows():
             a, b = pw.get(best.model), pw.get(r.model)
@@ -460,7 +492,8 @@ def run(out: str | Path | None = None, only: list[str] | None = None, reuse: boo
         # jobs of a set run alone now have no az.compare row: their own ELPD stands in
         have = set(zip(cmp.set, cmp.model, strict=True)) if len(cmp) else set()
         alone = pd.DataFrame([{"set": r["set"], "model": r["model"], "elpd_loo": r["elpd_loo"],
-                               "se": r["elpd_loo_se"], "p_loo": r["p_loo"]} for r in rows
+                               "se": r["elpd_loo_se"], "p_loo": r["p_loo"],
+                               "loo_unit": r["loo_unit"]} for r in rows
                               if "elpd_loo" in r and (r["set"], r["model"]) not in have])
         new_cmp = pd.concat([cmp, alone], ignore_index=True)
         # az.compare rounds its table (two significant figures); jobs.csv has the full ELPD

@@ -1,0 +1,164 @@
+"""The likelihood's treatment of real data: the yield edge and stress-scaled noise.
+
+Checked against hand-built results and against the Gaussian log density written out with
+SciPy, not against the code's own intermediate values.
+"""
+
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import halfnorm, norm
+
+from models import Status
+from models.integrate import Result
+
+ROOT = Path(__file__).resolve().parents[1]
+BUNDLED = ROOT / "data/jobs/synthetic-drained"
+
+
+def _result(status, fail_index, n=6):
+    m = len(status)
+    q = np.arange(m * n, dtype=float).reshape(m, n) * 1e3 + 1e3
+    fields = {f: q * (i + 1) for i, f in enumerate(
+        ("eps_a", "eps_v", "q", "p", "e", "T_g", "Delta", "u_s", "min_eig"))}
+    fields["q"] = q.copy()
+    fields["q"][3, 4:] = np.inf  # a non-finite value past a failure
+    return Result(t=np.tile(np.arange(n, dtype=float), (m, 1)), **fields,
+                  status=jnp.asarray(status, jnp.int32),
+                  fail_index=jnp.asarray(fail_index, jnp.int32),
+                  fail_t=jnp.zeros(m), fail_eps_a=jnp.zeros(m))
+
+
+def test_yielded_curves_are_held_at_the_failure_state_others_stay_unusable():
+    from models.likelihood import held_curves
+
+    res = _result([Status.OK, Status.YIELD, Status.YIELD, Status.CONTROL, Status.NONFINITE,
+                   Status.YIELD], [6, 3, 0, 4, 2, 5])
+    ok, valid, values = held_curves(res)
+    assert list(np.asarray(ok)) == [True, True, False, True, False, True]
+    valid = np.asarray(valid)
+    assert valid[0].all() and valid[1].all() and valid[3].all() and valid[5].all()
+    assert not valid[2].any() and not valid[4].any()  # yield at the first point; NaN
+    q, q_in = np.asarray(values["q"]), np.asarray(res.q) / 1e3  # channels are in kPa
+    np.testing.assert_array_equal(q[0], q_in[0])  # a complete curve is untouched
+    # up to the failure the computed curve, from it on the state held where it failed
+    np.testing.assert_array_equal(q[1], [q_in[1, 0], q_in[1, 1], q_in[1, 2]] + [q_in[1, 3]] * 3)
+    # a held value that is not finite falls back to the last point before the failure
+    np.testing.assert_array_equal(q[3], [*q_in[3, :4], q_in[3, 3], q_in[3, 3]])
+    np.testing.assert_array_equal(q[5], [*q_in[5, :5], q_in[5, 5]])
+    assert np.all(np.isfinite(np.where(valid, q, 0.0)))
+
+
+def _problem(tmp_path, noise_scale):
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.job import load_job
+
+    text = (BUNDLED / "job.toml").read_text().replace(
+        'points = 41', f'points = 11\nnoise_scale = "{noise_scale}"')
+    for f in BUNDLED.glob("*.csv"):
+        (tmp_path / f.name).write_text(f.read_text())
+    (tmp_path / "job.toml").write_text(text)
+    return build_problem(load_job(tmp_path / "job.toml", output=tmp_path / "out"))
+
+
+@pytest.fixture(scope="module")
+def stress_problem(tmp_path_factory):
+    return _problem(tmp_path_factory.mktemp("stress_noise"), "stress")
+
+
+def _latent(prob, sigma_q):
+    from models.likelihood import to_coordinate
+
+    truth = {"B0": 5e9, "alpha": 0.75, "lambda": 95.0, "lambda1": 11.0}
+    values = {**prob.base.to_dict(), **truth}
+    z = {f"z_{n}": jnp.asarray(to_coordinate(n, values[n], prob.spec.free, values))
+         for n in prob.spec.free}
+    return {**z, "log_sigma_q": jnp.log(sigma_q), "log_sigma_v": jnp.log(1e-3)}
+
+
+def test_stress_noise_is_relative_to_each_tests_largest_measured_q(stress_problem):
+    """The potential's change with `sigma_q` equals the Gaussian log density written out
+    with each test's own scale `sigma_q * max|q_obs|`, plus the half-normal prior and the
+    log-scale Jacobian: the scaling is per test and nowhere else."""
+    from models.likelihood import curves, make_potential
+
+    prob = stress_problem
+    assert prob.spec.noise_scale == "stress" and prob.spec.sigma_rel == 0.05
+    pot = make_potential(prob.spec, prob.base, prob.groups, prob.obs)
+    a, b = _latent(prob, 0.02), _latent(prob, 0.07)
+    (means, valid), = curves(prob.spec, prob.base, prob.groups, a)  # one group: 3 tests
+    assert np.asarray(valid).all()
+    q_obs = np.asarray(prob.obs[0]["q_kpa"])
+    level = np.abs(q_obs).max(axis=1)
+    assert level.max() > 1.5 * level.min()  # the tests' levels differ
+
+    def logp(s, lev):
+        ll = norm.logpdf(q_obs, np.asarray(means["q"]), s * lev[:, None]).sum()
+        return ll + halfnorm.logpdf(s, scale=0.05) + np.log(s)
+
+    expected = -(logp(0.02, level) - logp(0.07, level))
+    assert float(pot(a) - pot(b)) == pytest.approx(expected, rel=1e-9)
+    # one common level (their mean) would give another number: the check can fail
+    common = np.full(3, level.mean())
+    assert float(pot(a) - pot(b)) != pytest.approx(-(logp(0.02, common) - logp(0.07, common)),
+                                                   rel=1e-3)
+
+
+def test_absolute_noise_is_unchanged_in_kpa(tmp_path):
+    from models.likelihood import make_potential, noise_levels, noise_unit
+
+    prob = _problem(tmp_path, "absolute")
+    lev = noise_levels(prob.spec, "drained_triaxial", prob.obs[0])
+    np.testing.assert_array_equal(lev["q"], np.ones(3))
+    assert noise_unit(prob.spec, "sigma_q") == "kPa"
+    pot = make_potential(prob.spec, prob.base, prob.groups, prob.obs)
+    assert np.isfinite(float(pot(_latent(prob, 3.0))))
+
+
+def test_a_job_refuses_an_unknown_noise_scale(tmp_path):
+    from pipeline.io import UserError
+
+    with pytest.raises(UserError, match=r"key 'job.noise_scale' must be one of absolute, "
+                                        r"stress, not 'relative'"):
+        _problem(tmp_path, "relative")
+
+
+def test_a_curve_that_yields_gives_a_finite_potential_on_both_sides_of_its_end(tmp_path):
+    """With too little relaxation the drained curves reach the yield edge inside the test:
+    the potential stays finite there (ideally plastic continuation), and moving the yield
+    strain across output points changes it by steps of the order of its smooth change,
+    not by a wall."""
+    from models.likelihood import make_potential
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.job import load_job
+
+    text = (BUNDLED / "job.toml").read_text().replace('points = 41', 'points = 11')
+    for f in BUNDLED.glob("*.csv"):
+        (tmp_path / f.name).write_text(f.read_text())
+    (tmp_path / "job.toml").write_text(text)
+    prob = build_problem(load_job(tmp_path / "job.toml", output=tmp_path / "out"))
+    import jax
+
+    pot = jax.jit(make_potential(prob.spec, prob.base, prob.groups, prob.obs))
+    base = _latent(prob, 30.0)
+    base["log_sigma_v"] = jnp.log(5e-3)
+    from pipeline.calibration.infer import failure_table, latent_keys
+
+    lams = np.geomspace(20.0, 95.0, 25)
+    points = [{**base, "z_lambda": jnp.log(x)} for x in lams]
+    rows = np.array([[float(pt[k]) for k in latent_keys(prob)] for pt in points])
+    shares = failure_table(prob, rows[[0, -1]])  # the three tests at both ends of the scan
+    assert (shares.failed_share > 0).any()  # some curve yields inside the test ...
+    assert shares.status.isin(["yield", "control"]).any()
+    vals = np.array([float(pot(pt)) for pt in points])
+    assert np.all(np.isfinite(vals))  # ... and the potential stays finite
+    steps = np.abs(np.diff(vals))
+    assert np.max(steps) < 5 * np.median(steps)
+    # rejecting a yield instead puts a wall there
+    from dataclasses import replace
+
+    reject = make_potential(replace(prob.spec, yield_edge="reject"), prob.base, prob.groups,
+                            prob.obs)
+    assert float(reject(points[0])) == np.inf
