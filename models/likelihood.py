@@ -286,18 +286,19 @@ def held_curves(res, plastic: bool = True
     return ok, valid, {c: hold(ch.of(res)) for c, ch in CHANNELS.items()}
 
 
-def noise_levels(spec: ModelSpec, kind: str, data: dict[str, np.ndarray]
-                 ) -> dict[str, np.ndarray]:
+def noise_levels(spec: ModelSpec, kind: str, data: dict[str, jax.Array]
+                 ) -> dict[str, jax.Array]:
     """Per observed channel of a test kind: the factor on its noise scale for each test
     (leading axes of `data`'s columns), 1 unless `spec.noise_scale == "stress"`, then the
-    test's largest measured absolute value of a stress channel (at least 1 kPa)."""
+    test's largest measured absolute value of a stress channel (at least 1 kPa). The data
+    may be traced (NumPyro's `jit_model_args`)."""
     out = {}
     for c in OBSERVED[kind]:
-        obs = np.asarray(data[CHANNELS[c].column], float)
+        obs = jnp.asarray(data[CHANNELS[c].column], float)
         if spec.noise_scale == "stress" and CHANNELS[c].unit == "kPa":
-            out[c] = np.maximum(np.max(np.abs(obs), axis=-1), 1.0)
+            out[c] = jnp.maximum(jnp.max(jnp.abs(obs), axis=-1), 1.0)
         else:
-            out[c] = np.ones(obs.shape[:-1])
+            out[c] = jnp.ones(obs.shape[:-1])
     return out
 
 
@@ -321,7 +322,7 @@ def gsh_model(
         if data is None and spec.noise_scale != "absolute":
             raise ValueError("a relative noise scale needs each test's level to draw data")
         levels = [noise_levels(spec, scene.kind, data[g]) if data is not None else
-                  {c: np.ones(len(idx)) for c in OBSERVED[scene.kind]}
+                  {c: jnp.ones(len(idx)) for c in OBSERVED[scene.kind]}
                   for g, (scene, idx) in enumerate(groups)]
     z = {n: numpyro.sample(f"z_{n}", dist.Normal(spec.priors[n].loc, spec.priors[n].scale))
          for n in spec.free}

@@ -77,7 +77,7 @@ def predictive(prob, posterior, tests, draws: int = 200, seed: int = 0) -> list[
         data = {c: r[CHANNELS[c].column].to_numpy() for c in chans}
         means = {c: np.asarray(values[c]) for c in chans}
         level = noise_levels(prob.spec, t.kind, {CHANNELS[c].column: data[c] for c in chans})
-        sig = {c: flat(CHANNELS[c].sigma) * level[c] for c in chans}
+        sig = {c: flat(CHANNELS[c].sigma) * float(level[c]) for c in chans}
         ll = sum(np.sum(np.where(np.asarray(valid), np.asarray(pointwise_loglik(
             prob.spec, means[c], sig[c][:, None], data[c])), 0.0), axis=1) for c in chans)
         row["lpd"] = float(logsumexp(np.where(good, ll, -np.inf)) - np.log(len(good)))

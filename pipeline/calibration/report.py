@@ -69,7 +69,7 @@ def build_datatree(prob, samples: dict, extra: dict, key):
         for j, c in enumerate(OBSERVED[t.kind]):
             ch = CHANNELS[c]
             mean = np.asarray(means[c])[:, row]
-            sig = np.asarray(vals[ch.sigma])[:, None] * level[c]
+            sig = np.asarray(vals[ch.sigma])[:, None] * float(level[c])
             site = f"{c}_{i}"
             obs = np.asarray(prob.data[i][ch.column])
             dims[site] = [f"point_{i}"]
