@@ -68,6 +68,8 @@ class JobTemplate:
     model: str
     output: str
     points: int = default("job", "points")
+    # measured curves at several pressures: each test's stress noise relative to its level
+    noise_scale: str = "stress"
     description: str = ""
     fixed: dict[str, float] = field(default_factory=dict)
     prior_loc: dict[str, float] = field(default_factory=dict)  # centres beside the defaults
@@ -101,7 +103,8 @@ def job_text(tpl: JobTemplate, tests: list[dict]) -> str:
              f"name = {_toml(tpl.name)}",
              f"model = {_toml(tpl.model)}  # {', '.join(FREE)}",
              f"output = {_toml(tpl.output)}  # relative to where gsh runs",
-             f"points = {tpl.points}  # {_meaning('job', 'points')}"]
+             f"points = {tpl.points}  # {_meaning('job', 'points')}",
+             f"noise_scale = {_toml(tpl.noise_scale)}  # {_meaning('job', 'noise_scale')}"]
     if tpl.description:
         lines.append(f"description = {_toml(tpl.description)}")
     lines.append("")
