@@ -12,9 +12,16 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `gamma1` with `eta1` free | `log(gamma1/eta1)` (so `Lambda` moves with `lambda` alone) |
 | `B0` with `alpha` free | `log K`, `K = B0 (1-alpha)^(5/2)` |
 | `alpha1` | `alpha1` itself |
+| `rho_cp` (GSH) | `log(rho_cp - max rho0)`, above every test's initial density |
+| `rho_lp` (GSH) | `log(min rho0 - rho_lp)`, below every test's initial density |
 | a variant's own (`k_c`, `kappa`, ...) | the coordinate it registers (`log`; `logit` in (0, 1)) |
 | hypoplastic `e_d0`, `e_i0` with `e_c0` free | `logit(e_d0/e_c0)`, `log(e_i0/e_c0 - 1)` |
 | other hypoplastic ones (`phi_c`, `h_s`, `n`, ...) | `log x` |
+
+The packing densities are sampled relative to the job's tests (`ModelSpec.rho0_range`,
+fitted and held out): `rho_lp < rho0 < rho_cp` holds for every test by construction, so
+the constraint of den4 is not a wall in the posterior. The energy's other limits
+(`rho*_lp < rho < rho_cp` along a curve, convexity) stay failure statuses of the solve.
 
 `K` is the only combination of `B0` and `alpha` that element tests see: `w1` is
 homogeneous of degree 5/2 in `u`, so scaling `1-alpha` by `c` and `B0` by `c^(-5/2)`
@@ -61,6 +68,7 @@ from .scenes import Scene
 from .status import Status
 
 RATIO_OF = {"lambda1": "lambda", "zeta1": "eta1", "gamma1": "eta1"}
+PACKING = {"rho_cp": "above:rho0", "rho_lp": "below:rho0"}  # GSH's packing densities
 NOISE_SCALES = ("absolute", "stress")
 YIELD_EDGES = ("plastic", "reject")
 # where the elastic solution ends: the energy's convexity limit, or a control that finds
@@ -78,6 +86,8 @@ def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:
         return "logit1m"
     if name == "alpha1":
         return "identity"
+    if name in PACKING:
+        return PACKING[name]
     own = own_specs(model)
     if name in own:
         return own[name].coordinate
@@ -88,10 +98,27 @@ def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:
     return "log"
 
 
+def packing_gap(name: str, value: float, rho0_range: tuple[float, float] | None) -> float:
+    """How far `rho_cp` lies above the densest test (`rho_lp` below the loosest), the
+    quantity whose log is sampled; `ValueError` naming the limit where it is not positive."""
+    if rho0_range is None:
+        raise ValueError(f"'{name}' is sampled relative to the tests' initial densities: "
+                         "rho0_range is needed")
+    lo, hi = rho0_range
+    gap = value - hi if name == "rho_cp" else lo - value
+    if not gap > 0:
+        side = f"above the densest test's rho0 = {hi:.1f}" if name == "rho_cp" else \
+            f"below the loosest test's rho0 = {lo:.1f}"
+        raise ValueError(f"{name} = {value:.1f} kg/m^3 must lie {side} kg/m^3")
+    return float(gap)
+
+
 def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
-                  model: str = "seed") -> float:
+                  model: str = "seed", rho0_range: tuple[float, float] | None = None) -> float:
     """Canonical value -> sampling coordinate (for prior locations and initial points)."""
     c = coordinate(name, free, model)
+    if c in PACKING.values():
+        return float(np.log(packing_gap(name, value, rho0_range)))
     if c.startswith("fraction:"):
         x = value / values[c.split(":")[1]]
         return float(np.log(x / (1 - x)))
@@ -132,6 +159,7 @@ class ModelSpec:
     yield_edge: str = "plastic"  # or "reject": a curve that yields adds -inf
     sigma_rel: float = 0.05  # half-normal scale of a relative stress noise
     solver: tuple[tuple[str, object], ...] = ()  # overrides of each scene's default solver
+    rho0_range: tuple[float, float] | None = None  # lowest, highest initial density [kg/m^3]
     model: str = "seed"  # a GSH variant or "hypoplastic" (models.families)
 
     def __post_init__(self) -> None:
@@ -140,6 +168,11 @@ class ModelSpec:
                 raise ValueError(f"unknown free parameter '{name}' of model '{self.model}'")
         if self.noise not in ("gaussian", "student"):
             raise ValueError(f"noise must be 'gaussian' or 'student', got {self.noise!r}")
+        packing = [n for n in self.free if coordinate(n, self.free, self.model) in
+                   PACKING.values()]
+        if packing and self.rho0_range is None:
+            raise ValueError(f"free '{packing[0]}' needs rho0_range (the tests' initial "
+                             "densities)")
         if self.yield_edge not in YIELD_EDGES:
             raise ValueError(f"yield_edge must be one of {', '.join(YIELD_EDGES)}, got "
                              f"{self.yield_edge!r}")
@@ -159,11 +192,12 @@ def solver_for(spec: ModelSpec, scene: Scene) -> SolverConfig:
 
 def default_priors(free: Sequence[str], values: dict[str, float],
                    scales: dict[str, float] | None = None,
-                   model: str = "seed") -> dict[str, Prior]:
+                   model: str = "seed",
+                   rho0_range: tuple[float, float] | None = None) -> dict[str, Prior]:
     """Priors centred at `values` (canonical names) with scale 1 unless given."""
     scales = scales or {}
     specs = registry(model)
-    return {n: Prior(to_coordinate(n, values[n], free, values, model),
+    return {n: Prior(to_coordinate(n, values[n], free, values, model, rho0_range),
                      float(scales.get(n, specs[n].prior_scale))) for n in free}
 
 
@@ -175,7 +209,11 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
     for name in sorted(spec.free, key=dependent):
         c = coordinate(name, spec.free, spec.model)
         x = z[name]
-        if c.startswith("fraction:"):
+        if c == PACKING["rho_cp"]:
+            out[name] = spec.rho0_range[1] + jnp.exp(x)
+        elif c == PACKING["rho_lp"]:
+            out[name] = spec.rho0_range[0] - jnp.exp(x)
+        elif c.startswith("fraction:"):
             out[name] = out[c.split(":")[1]] * jax.nn.sigmoid(x)
         elif c.startswith("excess:"):
             out[name] = out[c.split(":")[1]] * (1.0 + jnp.exp(x))

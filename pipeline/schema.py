@@ -234,7 +234,8 @@ def _parameter_rows(model: str = "seed", own: dict | None = None) -> list[str]:
     from models.likelihood import coordinate
 
     names = {"log": "log x", "logit1m": "logit(1 - alpha)", "identity": "x",
-             "logit": "logit x"}
+             "logit": "logit x", "above:rho0": "log(x - max rho0)",
+             "below:rho0": "log(min rho0 - x)"}
     rows = []
     specs = registry(model) if own is None else own
     for n, s in specs.items():

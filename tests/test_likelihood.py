@@ -162,3 +162,68 @@ def test_a_curve_that_yields_gives_a_finite_potential_on_both_sides_of_its_end(t
     reject = make_potential(replace(prob.spec, yield_edge="reject"), prob.base, prob.groups,
                             prob.obs)
     assert float(reject(points[0])) == np.inf
+
+
+def _packing_job(tmp_path, extra=""):
+    from pipeline.calibration.job import load_job
+
+    text = (BUNDLED / "job.toml").read_text().replace('points = 41', 'points = 11')
+    text = text.replace('free = ["B0", "alpha", "lambda", "lambda1"]',
+                        'free = ["lambda", "lambda1", "n_B", "rho_cp", "rho_lp"]'
+                        ).replace("rho_cp = 1620.0\nrho_lp = 1250.0\nn_B = 0.15\n", "") + extra
+    for f in BUNDLED.glob("*.csv"):
+        (tmp_path / f.name).write_text(f.read_text())
+    (tmp_path / "job.toml").write_text(text)
+    return load_job(tmp_path / "job.toml", output=tmp_path / "out")
+
+
+@pytest.mark.slow
+def test_free_packing_densities_admit_every_test_by_construction(tmp_path):
+    """`rho_cp` and `rho_lp` sampled relative to the tests' initial densities: any latent
+    value gives `rho_lp < rho0 < rho_cp` for each test (fitted and held out), the prior
+    centre maps back to itself, and the potential's gradient in those coordinates is the
+    central difference of the potential."""
+    import jax
+
+    from models.likelihood import constrain, make_potential
+    from pipeline.calibration.infer import build_problem, latent_keys, prior_draws
+
+    prob = build_problem(_packing_job(tmp_path))
+    rho0 = [t.rho_s / (1 + t.e0) for t in prob.job.tests]
+    assert prob.spec.rho0_range == (min(rho0), max(rho0))
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        z = {n: jnp.asarray(rng.normal(0.0, 3.0)) for n in prob.spec.free}
+        v = constrain(prob.spec, z, prob.base)
+        assert float(v["rho_lp"]) < min(rho0) and float(v["rho_cp"]) > max(rho0)
+    centre = constrain(prob.spec, {n: jnp.asarray(prob.spec.priors[n].loc)
+                                   for n in prob.spec.free}, prob.base)
+    assert float(centre["rho_cp"]) == pytest.approx(1620.0, rel=1e-12)  # registry default
+    assert float(centre["rho_lp"]) == pytest.approx(1250.0, rel=1e-12)
+    keys = latent_keys(prob)
+    x0 = prior_draws(prob, keys, 1, 0)[0]
+    pot = make_potential(prob.spec, prob.base, prob.groups, prob.obs)
+
+    def f(x):
+        return pot({k: x[i] for i, k in enumerate(keys)})
+
+    x0 = jnp.asarray(x0)
+    assert np.isfinite(float(f(x0)))
+    g = np.asarray(jax.grad(f)(x0))
+    for name in ("z_rho_cp", "z_rho_lp", "z_n_B"):
+        i = keys.index(name)
+        h = 1e-5
+        e = jnp.zeros_like(x0).at[i].set(h)
+        fd = (float(f(x0 + e)) - float(f(x0 - e))) / (2 * h)
+        assert g[i] == pytest.approx(fd, rel=1e-4, abs=1e-6), name
+
+
+def test_a_prior_centre_that_excludes_a_test_is_named_in_one_line(tmp_path):
+    from pipeline.calibration.infer import build_problem
+    from pipeline.io import UserError
+
+    job = _packing_job(tmp_path, "\n[params.priors.rho_cp]\nloc = 1450.0\n")
+    with pytest.raises(UserError, match=r"prior centre rho_cp = 1450.0 kg/m\^3 must lie above "
+                                        r"the densest test's rho0 = 1472.2 kg/m\^3 \(test "
+                                        r"'drained_100kpa', e0 = 0.8\)"):
+        build_problem(job)

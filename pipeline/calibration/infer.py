@@ -78,11 +78,21 @@ def build_problem(job: Job) -> Problem:
     except ParamError as exc:
         raise UserError(f"{job.path}: params.priors: {exc}") from None
     values = base.to_dict()
-    priors = {n: Prior(to_coordinate(n, values[n], job.free, values, job.model),
-                       float(job.priors.get(n, {}).get("scale", 1.0))) for n in job.free}
+    # every test, held out too: the packing densities must admit each initial state
+    rho0 = {t.name: t.rho_s / (1.0 + t.e0) for t in (*job.tests, *job.holdout)}
+    rho0_range = (min(rho0.values()), max(rho0.values()))
+    try:
+        priors = {n: Prior(to_coordinate(n, values[n], job.free, values, job.model, rho0_range),
+                           float(job.priors.get(n, {}).get("scale", 1.0))) for n in job.free}
+    except ValueError as exc:
+        side = max if "densest" in str(exc) else min
+        which = side(rho0, key=rho0.get)
+        raise UserError(f"{job.path}: prior centre {exc} (test '{which}', e0 = "
+                        f"{next(t.e0 for t in (*job.tests, *job.holdout) if t.name == which):g})"
+                        ) from None
     spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise,
                      noise_scale=job.noise_scale, yield_edge=job.yield_edge, model=job.model,
-                     solver=tuple(sorted(job.solver.items())))
+                     solver=tuple(sorted(job.solver.items())), rho0_range=rho0_range)
     scenes, data, curves = [], [], []
     for t in job.tests:
         scene, df, r = scene_of_test(job, t, base, spec)

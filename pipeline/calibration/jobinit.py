@@ -51,13 +51,16 @@ E_I0_PER_E_C0 = 1.15  # Herle & Gudehus' rule for e_i0 when only e_max is known
 def index_values(model: str, rho_s: float, e_min: float, e_max: float
                  ) -> tuple[dict[str, float], dict[str, float]]:
     """`(fixed, prior centres)` from a sand's index void ratios: GSH's packing densities
-    (fixed), or hypoplasticity's `e_d0 = e_min`, `e_c0 = e_max`, `e_i0 = 1.15 e_max`
-    (prior centres)."""
+    (prior centres where the model samples them, else fixed), or hypoplasticity's
+    `e_d0 = e_min`, `e_c0 = e_max`, `e_i0 = 1.15 e_max` (prior centres)."""
     from models.families import is_hypoplastic
 
     if is_hypoplastic(model):
         return {}, {"e_d0": e_min, "e_c0": e_max, "e_i0": round(E_I0_PER_E_C0 * e_max, 4)}
-    return {"rho_cp": round(rho_s / (1 + e_min), 1), "rho_lp": round(rho_s / (1 + e_max), 1)}, {}
+    packing = {"rho_cp": round(rho_s / (1 + e_min), 1), "rho_lp": round(rho_s / (1 + e_max), 1)}
+    free = FREE.get(model, [])
+    return ({k: v for k, v in packing.items() if k not in free},
+            {k: v for k, v in packing.items() if k in free})
 
 
 @dataclass
