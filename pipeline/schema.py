@@ -145,6 +145,9 @@ JOB: dict[str, tuple[Key, ...]] = {
         Key("max_tree_depth", "integer", 8, "NUTS maximum tree depth"),
         Key("chunk", "integer", None, "draws between checkpoints (default max(50, "
             "samples/4))"),
+        Key("stuck_divergent", "number", 0.5, "share of divergent transitions in the second "
+            "half of the warmup above which the run stops as stuck, naming the tests that "
+            "fail near the chains (1 never stops)"),
     ),
     "solver": (
         Key("name", "string", None, "override each scene's default solver",

@@ -167,3 +167,38 @@ def test_failed_solve_is_an_infinite_potential_not_nan(tiny_run):
     reject = make_potential(replace(prob.spec, yield_edge="reject"), prob.base, prob.groups,
                             prob.obs)
     assert float(reject(bad)) == np.inf
+
+
+def test_stuck_warmup_is_told_by_the_divergences_of_its_second_half():
+    from pipeline.calibration.infer import stuck_warmup
+
+    div = np.zeros((2, 100), bool)
+    div[0, :50] = True  # early adaptation may diverge: not stuck
+    assert stuck_warmup(div, 0.5) is None
+    div[1, 50:90] = True  # 40 of the last 50 in chain 1
+    assert stuck_warmup(div, 0.5) == ("80% of the last 50 warmup transitions of chain 1 "
+                                      "diverged (more than stuck_divergent = 0.5)")
+    assert stuck_warmup(div, 1.0) is None
+
+
+def test_a_stuck_chain_is_stopped_naming_the_tests_that_fail_near_it(tmp_path):
+    """Chains at a wall (lambda so small that the curve yields, rejected): the message names
+    the test, its failure and where; no output is left behind by a stuck run."""
+    from pipeline.calibration.infer import (
+        _near_chains,
+        _whitening,
+        build_problem,
+        latent_keys,
+    )
+    from pipeline.calibration.job import load_job
+
+    shutil.copy(BUNDLED / "drained_200kpa.csv", tmp_path)
+    (tmp_path / "job.toml").write_text(JOB.format(out=tmp_path / "out").replace(
+        'points = 11', 'points = 11\nyield_edge = "reject"'))
+    prob = build_problem(load_job(tmp_path / "job.toml"))
+    keys = latent_keys(prob)
+    at = {"z_lambda": np.log(1e-3), "z_lambda1": np.log(0.1), "log_sigma_q": np.log(3.0),
+          "log_sigma_v": np.log(5e-4)}
+    to_latent = _whitening(keys, np.array([at[k] for k in keys]), 0.01 * np.eye(len(keys)))
+    msg = _near_chains(prob, to_latent, np.zeros((2, len(keys))), seed=0, n=8)
+    assert msg.startswith("near the chains: drained_200kpa fails at 100% (yield, median eps_a")

@@ -380,6 +380,31 @@ def _whitening(keys: list[str], x_map: np.ndarray, L: np.ndarray):
     return to_latent
 
 
+def stuck_warmup(diverging: np.ndarray, threshold: float) -> str | None:
+    """Why a warmup is stuck, or None: `diverging` (chain, warmup iteration) has more than
+    `threshold` divergent transitions in its second half in some chain. Such a chain sits
+    at a wall (a region where solves fail) or in a funnel; its draws are not a posterior."""
+    half = np.asarray(diverging, bool)[:, diverging.shape[1] // 2:]
+    share = half.mean(axis=1) if half.size else np.zeros(len(diverging))
+    worst = int(np.argmax(share))
+    if share[worst] <= threshold:
+        return None
+    return (f"{share[worst]:.0%} of the last {half.shape[1]} warmup transitions of chain "
+            f"{worst} diverged (more than stuck_divergent = {threshold:g})")
+
+
+def _near_chains(prob: Problem, to_latent, w: np.ndarray, seed: int, n: int = 64) -> str:
+    """Which tests fail near the chains' positions `w` (whitened, one row per chain)."""
+    rng = np.random.default_rng(seed)
+    near = np.repeat(w, -(-n // len(w)), axis=0)[:n]
+    near = near + 0.5 * rng.standard_normal(near.shape)
+    lat = to_latent(near, np)
+    rows = np.stack([lat[k] for k in latent_keys(prob)], axis=1)
+    found = prior_failures(prob, rows, n)
+    return (f"near the chains: {found}" if found else "no test fails near the chains (an "
+            "ill-conditioned posterior: too many free parameters for these tests?)")
+
+
 def _job_hash(job: Job) -> str:
     """The job file, its data and the settings changed in memory (`--quick`, benchmarks):
     a checkpoint of another setting is not resumed."""
@@ -454,7 +479,14 @@ def run_job(job: Job, progress: bool = True) -> Path:
     if ckpt["state"] is None:
         if progress:
             print(f"[{job.name}] NUTS warmup: {job.chains} chains x {job.warmup}", flush=True)
-        mcmc.warmup(k_mcmc, init_params=init, extra_fields=fields)
+        mcmc.warmup(k_mcmc, init_params=init, extra_fields=fields, collect_warmup=True)
+        div = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["diverging"])
+        stuck = stuck_warmup(div.reshape(job.chains, -1), float(job.setting("stuck_divergent")))
+        if stuck:
+            w = np.asarray(mcmc.post_warmup_state.z).reshape(job.chains, -1)
+            shutil.rmtree(partial)  # nothing half-written is left behind
+            raise UserError(f"{job.path}: NUTS is stuck, no posterior returned: {stuck}; "
+                            f"{_near_chains(prob, to_latent, w, job.seed)}")
         ckpt["state"] = jax.device_get(mcmc.post_warmup_state)
         ckpt["elapsed"] += time.perf_counter() - t0
         t0 = time.perf_counter()
