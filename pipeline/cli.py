@@ -153,7 +153,7 @@ def cmd_literature(args) -> int:
     from pipeline.studies import literature
 
     return literature.run(args.out, only=args.only, reuse=args.reuse, quick=args.quick,
-                          merge=args.merge)
+                          merge=args.merge, kfold=args.kfold)
 
 
 def cmd_seed_figures(args) -> int:
@@ -250,6 +250,9 @@ def build_parser() -> argparse.ArgumentParser:
     lp.add_argument("--merge", action="store_true",
                     help="keep the other jobs' rows of the existing jobs.csv and "
                     "comparison.csv in --out (e.g. add one model without rerunning the rest)")
+    lp.add_argument("--kfold", action="store_true",
+                    help="refit each job without each fitted test whose Pareto k is high and "
+                    "use that test's held-out log density in the LOO (one calibration per test)")
     lp.set_defaults(func=cmd_literature)
 
     fp = sub.add_parser("seed-figures", help="the seed's Fig 1 (response envelopes, GSH and "

@@ -281,3 +281,82 @@ def test_merge_comparison_keeps_other_models_and_pairs_the_standard_error(tmp_pa
     # the point-wise row stands alone: first of its unit, no difference to anything
     assert out.loc["seed", "loo_unit"] == "point" and out.loc["seed", "rank"] == 0
     assert out.loc["seed", "elpd_diff"] == 0.0
+
+
+def test_kfold_refits_the_high_k_tests_without_them_and_sums_by_test(tmp_path, monkeypatch):
+    """Whole-test LOO with K-fold where Pareto k is high: each such test is refitted out
+    (moved to the held-out tests, its own output folder, the quick sampler), its held-out
+    log density replaces the PSIS value, a failed refit keeps the PSIS value marked as
+    such, and the job's ELPD is the sum over tests with ArviZ's standard error."""
+    import json
+    from types import SimpleNamespace
+
+    import pipeline.calibration.infer as infer
+    import pipeline.calibration.predict as predict
+    from pipeline.calibration.job import load_job
+    from pipeline.studies import literature
+
+    rows = "\n".join(f"""
+[[tests]]
+name = "{t}"
+file = "{KFS}/curves/{t}.csv"
+kind = "drained_triaxial"
+p0_kpa = 100.0
+e0 = {e0}""" for t, e0 in (("TMD2", 0.9753), ("TMD7", 0.8622), ("TMD12", 0.8168)))
+    (tmp_path / "job.toml").write_text(f"""[job]
+name = "kfs-drained-seed"
+model = "seed"
+{rows}
+[params]
+free = ["lambda"]
+[params.fixed]
+rho_cp = 1580.2
+rho_lp = 1290.2
+[sampler]
+warmup = 300
+samples = 300
+""")
+    job = load_job(tmp_path / "job.toml", output=tmp_path / "run")
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "diagnostics.json").write_text(json.dumps({
+        "verdict": "pass", "failed": [], "rhat_max": 1.0, "ess_bulk_min": 500,
+        "divergences": 0, "sampling_seconds": 1.0}))
+    fake_loo = SimpleNamespace(pareto_k=np.array([0.2, 0.9, 1.3]), good_k=0.7, p=2.0,
+                               elpd_i=np.array([-10.0, -20.0, -30.0]))
+    monkeypatch.setattr(literature, "loo_table", lambda d: (fake_loo, None))
+    import xarray as xr
+
+    fake_dt = SimpleNamespace(observed_data=xr.Dataset({"q_0": ("p", np.zeros(31))}),
+                              posterior="posterior")
+    monkeypatch.setattr(az, "from_netcdf", lambda p: fake_dt)
+    folds = []
+
+    def fake_run(fold, progress=True):
+        folds.append(fold)
+        if fold.holdout[0].name == "TMD12":
+            raise UserError("no finite posterior")
+        return fold.output
+
+    monkeypatch.setattr(infer, "run_job", fake_run)
+    monkeypatch.setattr(infer, "build_problem", lambda j: j)
+    monkeypatch.setattr(predict, "predictive", lambda prob, post, tests: [{"lpd": -25.0}])
+    metrics = pd.DataFrame({"role": ["fit"] * 3, "kind": "drained_triaxial",
+                            "stress_rmse_kpa": 1.0, "stress_rel_rmse": 0.1,
+                            "stress_coverage": 0.9, "failed_share": 0.0, "lpd": -1.0,
+                            "eps_v_coverage": 0.9})
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    row = literature._job_row("kfs-drained-seed", job, run_dir, metrics, dest,
+                              kfold_root=tmp_path / "kfold", quick=True)
+    assert [f.holdout[0].name for f in folds] == ["TMD7", "TMD12"]  # the two with k > 0.7
+    assert [t.name for t in folds[0].tests] == ["TMD2", "TMD12"]
+    assert folds[0].output == tmp_path / "kfold" / "fold-TMD7"
+    assert folds[0].sampler["warmup"] == 100 and job.sampler["warmup"] == 300
+    per_test = pd.read_csv(dest / literature.LOO_FILE)
+    assert list(per_test.elpd_i) == [-10.0, -25.0, -30.0]
+    assert list(per_test.method) == ["psis", "kfold", "psis (k-fold refit failed)"]
+    x = np.array([-10.0, -25.0, -30.0])
+    assert row["elpd_loo"] == pytest.approx(-65.0)
+    assert row["elpd_loo_se"] == pytest.approx(np.sqrt(3 * np.var(x)))
+    assert row["pareto_k_bad"] == 2 and row["kfold_tests"] == 1

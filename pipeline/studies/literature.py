@@ -1,11 +1,14 @@
 """Calibration on the Karlsruhe fine sand records: bundled jobs, model comparison, reports.
 
-`gsh literature [--quick] [--only JOB] [--out reports/kfs]` runs each bundled job
-(`data/jobs/kfs-*`, written by `write_jobs` from `JOBS`), then for each: LOO (ArviZ, PSIS,
-with its standard error and Pareto-k counts), posterior predictive 94 % bands and q RMSE
-for every fitted and held-out test, held-out coverage, prior against posterior width; and
-the comparison of the models fitted to the same data (`az.compare`): the GSH variants and
-hypoplasticity, the baseline. `--merge` adds the jobs run now to the tables already in
+`gsh literature [--quick] [--only JOB] [--out reports/kfs] [--kfold]` runs each bundled
+job (`data/jobs/kfs-*`, written by `write_jobs` from `JOBS`), then for each: whole-test
+LOO (ArviZ's PSIS over each test's summed log-likelihood, with its standard error and
+Pareto-k counts; with `--kfold` a test whose k is high is refitted out instead),
+posterior predictive 94 % bands, q RMSE and log predictive density for every fitted and
+held-out test, held-out coverage, prior against posterior width; and the comparison of
+the models fitted to the same data (`merge_comparison`: ELPD differences to the best of
+the set with their paired standard error): the GSH variants and hypoplasticity, the
+baseline. `--merge` adds the jobs run now to the tables already in
 the report folder (their whole-test LOO is kept in `loo_by_test.csv`, so differences
 between jobs run at different times keep their paired standard error). LOO leaves out
 one whole test at a time (`loo_table`); tables of earlier versions, whose LOO left out
@@ -24,6 +27,7 @@ Choices that are not fitted (stated in the jobs and the report):
 from __future__ import annotations
 
 import json
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -138,10 +142,13 @@ def _pair_figure(run_dir: Path, names: list[str], path: Path) -> None:
     _save(pair_figure(az.from_netcdf(str(run_dir / "posterior.nc")), names), path)
 
 
-def report_job(name: str, run_dir: Path, dest: Path, redraw: bool = True) -> dict:
+def report_job(name: str, run_dir: Path, dest: Path, redraw: bool = True,
+               kfold_root: Path | None = None, quick: bool = False) -> dict:
     """Figures, metrics and copies of the run's outputs for one bundled job, and its row of
     the jobs table. `redraw=False` keeps figures and metrics already in `dest` that are
-    newer than the run (the predictive pass is the expensive part)."""
+    newer than the run (the predictive pass is the expensive part). With `kfold_root`,
+    tests whose Pareto k is high are refitted without them there (`kfold_by_test`)."""
+    row = partial(_job_row, kfold_root=kfold_root, quick=quick)
     import shutil
 
     from pipeline.calibration.job import load_job
@@ -154,7 +161,7 @@ def report_job(name: str, run_dir: Path, dest: Path, redraw: bool = True) -> dic
         "stress_rel_rmse" in (dest / "metrics.csv").read_text().split("\n", 1)[0])
     # (metrics of an earlier layout are recomputed)
     if not redraw and current:
-        return _job_row(name, job, run_dir, pd.read_csv(dest / "metrics.csv"), dest)
+        return row(name, job, run_dir, pd.read_csv(dest / "metrics.csv"), dest)
     if not (run_dir / "metrics.csv").is_file():  # a run of an earlier version: redraw it
         from pipeline.calibration.infer import build_problem
         from pipeline.calibration.report import redraw
@@ -179,22 +186,66 @@ def report_job(name: str, run_dir: Path, dest: Path, redraw: bool = True) -> dic
     _pair_figure(run_dir, job.free, dest / "pair.png")
     metrics = metrics_frame(preds, fitted)
     atomic_write(dest / "metrics.csv", lambda t: metrics.to_csv(t, index=False))
-    return _job_row(name, job, run_dir, metrics, dest)
+    return row(name, job, run_dir, metrics, dest)
+
+
+def kfold_by_test(job, names: list[str], root: Path, quick: bool = False) -> dict[str, float]:
+    """K-fold by test: for each named fitted test, the job refitted with that test held
+    out, and the test's log predictive density under the refit (`predict.predictive`'s
+    `lpd`). Where PSIS's Pareto k is high this replaces its estimate. A refit that finds
+    no posterior (or is stuck) gives NaN, and the PSIS value stands, marked as such."""
+    from dataclasses import replace
+
+    import arviz as az
+
+    from pipeline.calibration.infer import build_problem, run_job
+    from pipeline.calibration.predict import predictive
+    from pipeline.io import UserError
+
+    out = {}
+    for name in names:
+        test = next(t for t in job.tests if t.name == name)
+        sampler = dict(job.sampler)
+        if quick:
+            sampler.update(warmup=min(job.warmup, 100), samples=min(job.samples, 100))
+        fold = replace(job, tests=[t for t in job.tests if t is not test], holdout=[test],
+                       output=Path(root) / f"fold-{name}", sampler=sampler)
+        print(f"  {job.name}: K-fold refit without {name}", flush=True)
+        try:
+            run_dir = fold.output if (fold.output / "posterior.nc").is_file() \
+                else run_job(fold, progress=False)
+        except UserError as exc:
+            print(f"  {job.name}: K-fold refit without {name} failed: {exc}", flush=True)
+            out[name] = float("nan")
+            continue
+        post = az.from_netcdf(str(run_dir / "posterior.nc")).posterior
+        out[name] = float(predictive(build_problem(fold), post, [test])[0]["lpd"])
+    return out
 
 
 def _job_row(name: str, job, run_dir: Path, metrics: pd.DataFrame,
-             dest: Path | None = None) -> dict:
+             dest: Path | None = None, kfold_root: Path | None = None,
+             quick: bool = False) -> dict:
     import arviz as az
 
     loo, _ = loo_table(run_dir)
     k = np.asarray(loo.pareto_k).ravel()
+    elpd_i = np.asarray(loo.elpd_i, float).ravel().copy()
+    method = np.array(["psis"] * len(k), dtype=object)
+    bad = [t.name for t, kk in zip(job.tests, k, strict=True) if kk > loo.good_k]
+    if kfold_root is not None and bad:
+        names = [t.name for t in job.tests]
+        for test, lpd in kfold_by_test(job, bad, kfold_root, quick).items():
+            i = names.index(test)
+            elpd_i[i], method[i] = (lpd, "kfold") if np.isfinite(lpd) else (
+                elpd_i[i], "psis (k-fold refit failed)")
     obs = az.from_netcdf(str(run_dir / "posterior.nc")).observed_data
     n_points = int(sum(np.asarray(obs[v].values).size for v in obs.data_vars))
     if dest is not None:  # kept, so a later model can be compared test by test (merge)
         from pipeline.io import atomic_write
 
-        pw = pd.DataFrame({"test": [t.name for t in job.tests],
-                           "elpd_i": np.asarray(loo.elpd_i).ravel(), "pareto_k": k})
+        pw = pd.DataFrame({"test": [t.name for t in job.tests], "elpd_i": elpd_i,
+                           "pareto_k": k, "method": method})
         atomic_write(dest / LOO_FILE, lambda t: pw.to_csv(t, index=False))
         stale = dest / "loo_pointwise.csv"  # the point-wise LOO of earlier versions
         stale.unlink(missing_ok=True)
@@ -204,9 +255,12 @@ def _job_row(name: str, job, run_dir: Path, metrics: pd.DataFrame,
     return {"job": name, "model": job.model, "set": JOBS[name][0], "verdict": diag["verdict"],
             "failed": "; ".join(diag["failed"]), "rhat_max": diag["rhat_max"],
             "ess_bulk_min": diag["ess_bulk_min"], "divergences": diag["divergences"],
-            "elpd_loo": float(loo.elpd), "elpd_loo_se": float(loo.se),
+            # the sum over tests and its standard error sqrt(n var), as ArviZ's
+            "elpd_loo": float(elpd_i.sum()),
+            "elpd_loo_se": float(np.sqrt(len(elpd_i) * np.var(elpd_i))),
             "p_loo": float(loo.p), "pareto_k_threshold": float(loo.good_k),
-            "pareto_k_bad": int(np.sum(k > loo.good_k)), "loo_unit": "test",
+            "pareto_k_bad": len(bad), "kfold_tests": int(np.sum(method == "kfold")),
+            "loo_unit": "test",
             "points": n_points, "loo_tests": int(k.size), **aggregate(metrics),
             "sampling_s": diag["sampling_seconds"]}
 
@@ -226,26 +280,6 @@ def failed_job(name: str, job, reason: str, dest: Path) -> dict:
             "prior_draws_all_tests_ok": None}
 
 
-def compare_variants(runs: dict[str, Path]) -> pd.DataFrame:
-    """`az.compare` of the variants fitted to the same data (LOO, with its standard error)."""
-    import arviz as az
-
-    rows = []
-    for set_name in SETS:
-        named = {JOBS[j][1]: loo_table(runs[j])[1] for j in runs if JOBS[j][0] == set_name}
-        if len(named) < 2:
-            continue
-        cmp = az.compare(named, var_name="all")  # whole-test PSIS-LOO
-        for model, r in cmp.iterrows():
-            rows.append({"set": set_name, "model": model, "loo_unit": "test",
-                         "rank": int(r["rank"]),
-                         "elpd_loo": float(r["elpd"]), "se": float(r["se"]),
-                         "p_loo": float(r["p"]), "elpd_diff": float(r["elpd_diff"]),
-                         "dse": float(r["dse"]), "p_worse": r.get("p_worse"),
-                         "diagnostic": str(r.get("diag_diff") or r.get("diag_elpd") or "")})
-    return pd.DataFrame(rows)
-
-
 def merge_comparison(old: pd.DataFrame, new: pd.DataFrame, dest: Path) -> pd.DataFrame:
     """`comparison.csv` rows of this run beside the existing rows of models not run now.
 
@@ -255,7 +289,7 @@ def merge_comparison(old: pd.DataFrame, new: pd.DataFrame, dest: Path) -> pd.Dat
     are ranked only against rows of the same `loo_unit` (`test`; `point` for tables of
     earlier versions): ELPDs over different units are not comparable.
     """
-    if len(new):
+    if len(new) and len(old):
         old = old[~old.set_index(["set", "model"]).index.isin(
             new.set_index(["set", "model"]).index)]
     both = pd.concat([old, new], ignore_index=True)
@@ -439,15 +473,17 @@ def index_html(rows: pd.DataFrame, cmp: pd.DataFrame) -> str:
             f"<h2>Jobs</h2>{parts}"
             "<h2>All numbers</h2><p><a href='by_test.csv'>by_test.csv</a>: every model's "
             "stress RMSE / peak per test, side by side. jobs.csv:</p>"
-            f"{table(rows, 'wide')}<p>comparison.csv (PSIS-LOO, az.compare):</p>"
+            f"{table(rows, 'wide')}<p>comparison.csv (whole-test LOO per set, differences "
+            "to the best with their paired standard error):</p>"
             f"{table(cmp, 'wide') if len(cmp) else '<p>fewer than two variants run</p>'}"
             "</body></html>")
 
 
 def run(out: str | Path | None = None, only: list[str] | None = None, reuse: bool = False,
-        quick: bool = False, merge: bool = False) -> int:
+        quick: bool = False, merge: bool = False, kfold: bool = False) -> int:
     """Run the bundled KFS jobs (or reuse complete runs) and write `reports/kfs/`;
-    `merge` keeps the rows of jobs not run now from the existing tables."""
+    `merge` keeps the rows of jobs not run now from the existing tables; `kfold` refits
+    each job without each test whose Pareto k is high (under `runs/<job>-kfold/`)."""
     from pipeline.calibration.infer import run_job
     from pipeline.calibration.job import load_job
     from pipeline.io import UserError, atomic_write
@@ -473,36 +509,30 @@ def run(out: str | Path | None = None, only: list[str] | None = None, reuse: boo
                 print(f"  {n}: FAILED: {exc}", flush=True)
                 continue
         runs[n] = Path(job.output)
-        rows.append(report_job(n, runs[n], dest / n, redraw=not (reuse and done)))
+        rows.append(report_job(n, runs[n], dest / n, redraw=not (reuse and done),
+                               kfold_root=ROOT / "runs" / f"{n}-kfold" if kfold else None,
+                               quick=quick))
         r = rows[-1]
         print(f"  {n}: verdict {r['verdict']}; elpd_loo {r['elpd_loo']:.1f} +- "
               f"{r['elpd_loo_se']:.1f}; stress RMSE fit {r['stress_rmse_fit_kpa']:.1f} kPa, "
               f"held out {r['stress_rmse_heldout_kpa']:.1f} kPa; held-out stress coverage "
               f"{r['stress_coverage_heldout']:.2f}", flush=True)
     table = pd.DataFrame(rows)
-    cmp = compare_variants(runs)
+    new_cmp = pd.DataFrame([{"set": r["set"], "model": r["model"], "elpd_loo": r["elpd_loo"],
+                             "se": r["elpd_loo_se"], "p_loo": r["p_loo"],
+                             "loo_unit": r["loo_unit"], "pareto_k_bad": r["pareto_k_bad"],
+                             "kfold_tests": r["kfold_tests"]}
+                            for r in rows if "elpd_loo" in r])
+    old_cmp = pd.DataFrame()
     if merge and (dest / "jobs.csv").is_file():
         old = pd.read_csv(dest / "jobs.csv")
         old = old[~old.job.isin(table.job)]
         table = pd.concat([old, table], ignore_index=True)
         table["order"] = table.job.map({j: i for i, j in enumerate(JOBS)})
         table = table.sort_values("order").drop(columns="order").reset_index(drop=True)
-        old_cmp = pd.read_csv(dest / "comparison.csv") if (dest / "comparison.csv").is_file() \
-            else pd.DataFrame()
-        # jobs of a set run alone now have no az.compare row: their own ELPD stands in
-        have = set(zip(cmp.set, cmp.model, strict=True)) if len(cmp) else set()
-        alone = pd.DataFrame([{"set": r["set"], "model": r["model"], "elpd_loo": r["elpd_loo"],
-                               "se": r["elpd_loo_se"], "p_loo": r["p_loo"],
-                               "loo_unit": r["loo_unit"]} for r in rows
-                              if "elpd_loo" in r and (r["set"], r["model"]) not in have])
-        new_cmp = pd.concat([cmp, alone], ignore_index=True)
-        # az.compare rounds its table (two significant figures); jobs.csv has the full ELPD
-        full = table.set_index(["set", "model"])[["elpd_loo", "elpd_loo_se"]]
-        for frame in (old_cmp, new_cmp):
-            for i, r in frame.iterrows():
-                if (r.set, r.model) in full.index:
-                    frame.loc[i, ["elpd_loo", "se"]] = full.loc[(r.set, r.model)].to_numpy()
-        cmp = merge_comparison(old_cmp, new_cmp, dest)
+        if (dest / "comparison.csv").is_file():
+            old_cmp = pd.read_csv(dest / "comparison.csv")
+    cmp = merge_comparison(old_cmp, new_cmp, dest)
     atomic_write(dest / "jobs.csv", lambda t: table.to_csv(t, index=False))
     atomic_write(dest / "comparison.csv", lambda t: cmp.to_csv(t, index=False))
     atomic_write(dest / "index.html", lambda t: t.write_text(index_html(table, cmp)))
