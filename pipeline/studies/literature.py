@@ -347,7 +347,8 @@ def by_test(dest: Path) -> pd.DataFrame:
 def median_checks(dest: Path) -> pd.DataFrame:
     """Per job in `dest` and test: the posterior-median curve's end volumetric strain
     against the measured one (drained: is the sign right, contraction against dilation?)
-    and its peak `|q|` relative to the measured peak (drained and undrained)."""
+    and its peak `|q|` relative to the measured peak, with the axial strain where each
+    peaks (drained and undrained: how soon the model's hardening ends)."""
     from pipeline.calibration.job import load_job
     from pipeline.calibration.predict import point_curves
 
@@ -366,6 +367,9 @@ def median_checks(dest: Path) -> pd.DataFrame:
             if k > 1:
                 q = np.abs(np.asarray(res.q[:k])) / 1e3
                 row["peak_q_rel_error"] = float(q.max() / np.abs(r.q_kpa).max() - 1)
+                row["peak_eps_a_measured"] = float(abs(r.eps_a.iloc[int(np.argmax(
+                    np.abs(r.q_kpa.to_numpy())))]))
+                row["peak_eps_a_model"] = float(abs(np.asarray(res.eps_a)[int(np.argmax(q))]))
                 if set_name == "drained":
                     ev_m, ev_d = float(res.eps_v[k - 1]), float(r.eps_v.iloc[-1])
                     row.update(eps_v_end_measured=ev_d, eps_v_end_model=ev_m,
