@@ -314,8 +314,9 @@ def held_curves(res, plastic: bool = True
     tail = yielded[..., None] & (jnp.arange(n) >= res.fail_index[..., None])
 
     def hold(x: jax.Array) -> jax.Array:
-        # the solver holds the state where it failed (integrate.Result) at `fail_index`:
-        # the yield state itself to one substep; the point before it if that is not finite
+        # the value at `fail_index`: the state the solver held where a step failed (to one
+        # substep of the yield), or the first output point flagged past it; the point
+        # before it where that value is not finite
         held = jnp.take_along_axis(x, at, axis=-1)
         before = jnp.take_along_axis(x, jnp.maximum(at - 1, 0), axis=-1)
         return jnp.where(tail, jnp.where(jnp.isfinite(held), held, before), x)
@@ -377,12 +378,12 @@ def gsh_model(
     for g, (scene, _) in enumerate(groups):
         solver = solver_for(spec, scene)
         res = jax.vmap(lambda s: simulate(p, s, solver))(scene)  # noqa: B023
-        ok, valid, values = held_curves(res, spec.yield_edge == "plastic")
+        ok, valid, predicted = held_curves(res, spec.yield_edge == "plastic")
         n_failed = n_failed + jnp.sum(~ok)
         numpyro.factor(f"failed_{g}", jnp.where(jnp.all(ok), 0.0, -jnp.inf))
         for c in OBSERVED[scene.kind]:
             ch = CHANNELS[c]
-            mean = jnp.where(valid, values[c], 0.0)
+            mean = jnp.where(valid, predicted[c], 0.0)
             obs = None if data is None else data[g][ch.column]
             scale = sigma[c] * jnp.asarray(levels[g][c])[:, None]
             numpyro.sample(f"{c}_{g}", _noise(spec, mean, scale).mask(valid), obs=obs)
