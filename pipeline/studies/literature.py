@@ -417,8 +417,14 @@ def compact_table(rows: pd.DataFrame, cmp: pd.DataFrame) -> pd.DataFrame:
         rank = "-"
         if len(c):
             behind = abs(c.elpd_diff.iloc[0])
-            rank = f"{int(c['rank'].iloc[0]) + 1}" + (
-                "" if c["rank"].iloc[0] == 0 else f" (elpd -{behind:.0f} +- {c.dse.iloc[0]:.0f})")
+            units = (cmp.loo_unit if "loo_unit" in cmp else pd.Series("point", cmp.index)
+                     ).fillna("point")
+            unit = units[c.index[0]]
+            peers = int(((cmp.set == r.set) & (units == unit)).sum())
+            rank = f"{int(c['rank'].iloc[0]) + 1} of {peers}" + (
+                "" if c["rank"].iloc[0] == 0
+                else f" (elpd -{behind:.0f} +- {_fmt(c.dse.iloc[0], '.0f')})") + (
+                "" if unit == "test" else ", point-wise LOO (earlier version)")
         if str(r.verdict).startswith("failed"):
             out.append({"set": r.set, "model": r.model, "verdict": "no finite posterior"})
             continue
