@@ -262,7 +262,7 @@ def _job_row(name: str, job, run_dir: Path, metrics: pd.DataFrame,
             "pareto_k_bad": len(bad), "kfold_tests": int(np.sum(method == "kfold")),
             "loo_unit": "test",
             "points": n_points, "loo_tests": int(k.size), **aggregate(metrics),
-            "sampling_s": diag["sampling_seconds"]}
+            "sampling_s": diag["sampling_seconds"], "draws": diag.get("draws")}
 
 
 def failed_job(name: str, job, reason: str, dest: Path) -> dict:
