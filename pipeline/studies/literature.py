@@ -276,7 +276,8 @@ def failed_job(name: str, job, reason: str, dest: Path) -> dict:
     dest.mkdir(parents=True, exist_ok=True)
     atomic_write(dest / "prior_failures.csv", lambda t: tab.to_csv(t, index=False))
     return {"job": name, "model": job.model, "set": JOBS[name][0],
-            "verdict": "failed: no finite posterior", "failed": reason.split(": ", 1)[-1],
+            "verdict": "failed: stuck sampler" if "NUTS is stuck" in reason
+            else "failed: no finite posterior", "failed": reason.split(": ", 1)[-1],
             "prior_draws_all_tests_ok": None}
 
 
@@ -426,7 +427,7 @@ def compact_table(rows: pd.DataFrame, cmp: pd.DataFrame) -> pd.DataFrame:
                 else f" (elpd -{behind:.0f} +- {_fmt(c.dse.iloc[0], '.0f')})") + (
                 "" if unit == "test" else ", point-wise LOO (earlier version)")
         if str(r.verdict).startswith("failed"):
-            out.append({"set": r.set, "model": r.model, "verdict": "no finite posterior"})
+            out.append({"set": r.set, "model": r.model, "verdict": r.verdict[8:]})
             continue
         out.append({
             "set": r.set, "model": r.model,
@@ -454,7 +455,7 @@ def index_html(rows: pd.DataFrame, cmp: pd.DataFrame) -> str:
     def section(r) -> str:
         head = (f"<h3 id='{r.job}'>{html.escape(r.job)}</h3><p>verdict <b>"
                 f"{html.escape(r.verdict)}</b> {html.escape(str(r.failed))}")
-        if r.verdict.startswith("failed: no finite"):
+        if r.verdict.startswith("failed: "):
             return head + (f"; <a href='{r.job}/prior_failures.csv'>failures over 256 prior "
                            "draws</a></p>")
         return head + (f"; <a href='{r.job}/report.html'>full report</a>, "
