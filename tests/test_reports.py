@@ -135,3 +135,14 @@ def test_every_committed_page_renders_in_a_browser():
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "check_html.py")],
                          capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_kfs_compact_table_says_how_a_job_failed():
+    from pipeline.studies.literature import compact_table
+
+    rows = pd.DataFrame([{"job": "kfs-drained-critical", "set": "drained", "model": "critical",
+                          "verdict": "failed: stuck sampler", "failed": "NUTS is stuck"},
+                         {"job": "kfs-drained-seed", "set": "drained", "model": "seed",
+                          "verdict": "failed: no finite posterior", "failed": "x"}])
+    table = compact_table(rows, pd.DataFrame())
+    assert list(table.verdict) == ["stuck sampler", "no finite posterior"]
