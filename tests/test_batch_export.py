@@ -103,7 +103,8 @@ def batch_run(batch_dir):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     out = batch_dir / "out"
-    deadline = time.time() + 600
+    # a cold compile in two workers beside another test process can take many minutes
+    deadline = time.time() + 1500
     done = []
     while time.time() < deadline and proc.poll() is None and not done:
         done = [d.name for d in out.glob("*")
