@@ -334,7 +334,7 @@ def noise_levels(spec: ModelSpec, kind: str, data: dict[str, jax.Array]
     out = {}
     for c in OBSERVED[kind]:
         obs = jnp.asarray(data[CHANNELS[c].column], float)
-        if spec.noise_scale == "stress" and CHANNELS[c].unit == "kPa":
+        if _relative(spec, c):
             out[c] = jnp.maximum(jnp.max(jnp.abs(obs), axis=-1), 1.0)
         else:
             out[c] = jnp.ones(obs.shape[:-1])
@@ -390,8 +390,17 @@ def gsh_model(
     numpyro.deterministic("n_failed", n_failed)
 
 
+def _relative(spec: ModelSpec, c: str) -> bool:
+    """Whether channel `c`'s noise is a fraction of each test's level."""
+    return spec.noise_scale == "stress" and CHANNELS[c].unit == "kPa"
+
+
+def _channel_of(sigma_name: str) -> str:
+    return next(c for c, ch in CHANNELS.items() if ch.sigma == sigma_name)
+
+
 def _sigma_prior(spec: ModelSpec, c: str) -> float:
-    if spec.noise_scale == "stress" and CHANNELS[c].unit == "kPa":
+    if _relative(spec, c):
         return spec.sigma_rel
     return {"q": spec.sigma_q_kpa, "eps_v": spec.sigma_v}.get(c, CHANNELS[c].sigma_prior)
 
@@ -399,10 +408,9 @@ def _sigma_prior(spec: ModelSpec, c: str) -> float:
 def noise_unit(spec: ModelSpec, sigma_name: str) -> str:
     """The unit of the noise site `sigma_name` (a fraction of the test's level where the
     noise is relative)."""
-    c = next(c for c, ch in CHANNELS.items() if ch.sigma == sigma_name)
-    if spec.noise_scale == "stress" and CHANNELS[c].unit == "kPa":
-        return "- (of the test's largest measured value)"
-    return CHANNELS[c].unit
+    c = _channel_of(sigma_name)
+    return "- (of the test's largest measured value)" if _relative(spec, c) \
+        else CHANNELS[c].unit
 
 
 def _noise(spec: ModelSpec, mean: jax.Array, sigma: jax.Array) -> dist.Distribution:
@@ -418,8 +426,7 @@ def noise_names(groups) -> tuple[str, ...]:
 
 def noise_prior(spec: ModelSpec, sigma_name: str) -> float:
     """The half-normal scale of the noise site `sigma_name`."""
-    c = next(c for c, ch in CHANNELS.items() if ch.sigma == sigma_name)
-    return _sigma_prior(spec, c)
+    return _sigma_prior(spec, _channel_of(sigma_name))
 
 
 def latent_names(spec: ModelSpec, groups) -> tuple[str, ...]:

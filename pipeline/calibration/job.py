@@ -132,11 +132,9 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
         raise UserError(f"{path}: key 'job.model' = {model!r} is not one of "
                         f"{', '.join(MODELS)}")
     known = registry(model)
-    noise = j.get("noise", default("job", "noise"))
-    if noise not in ("gaussian", "student"):
-        raise UserError(f"{path}: key 'job.noise' must be 'gaussian' or 'student'")
-    noise_scale, yield_edge = (_choice(path, j, k, c) for k, c in (
-        ("noise_scale", NOISE_SCALES), ("yield_edge", YIELD_EDGES)))
+    noise, noise_scale, yield_edge = (_choice(path, j, k, c) for k, c in (
+        ("noise", ("gaussian", "student")), ("noise_scale", NOISE_SCALES),
+        ("yield_edge", YIELD_EDGES)))
     points = j.get("points", default("job", "points"))
     if not isinstance(points, int) or points < 5:
         raise UserError(f"{path}: key 'job.points' must be an integer >= 5")
