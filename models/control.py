@@ -76,6 +76,39 @@ def _value_and_jacobian(f, x: Array) -> tuple[Array, Array]:
     return r, J
 
 
+NEWTON_CONVERGED = 1e-8  # a Newton correction this small (relative to |v|) ends the loop
+NEWTON_EXTRA = 8  # iterations allowed beyond a law's own count before the control fails
+
+
+def newton_until_converged(step, x: Array, iters: int) -> Array:
+    """`iters` Newton steps `x -> step(x)`, then more (at most `NEWTON_EXTRA`) until a
+    correction is below `NEWTON_CONVERGED` of `|x|`; no gradient flows through them.
+
+    A fixed count was not enough where the rates change fast between stages (the first
+    steps of a dense drained test: 3 warm-started iterations left a correction of 1e-6
+    and the curve failed at its start, a cliff of thousands in the potential next to the
+    posterior mode); where it is enough, the extra test changes nothing. The step's
+    closed-over values (state, parameters) enter as constants without gradient, so the
+    loop is a `while_loop` that reverse mode never differentiates.
+    """
+    f, consts = jax.closure_convert(step, x)
+    consts = jax.lax.stop_gradient(consts)
+
+    def body(carry):
+        k, x, _ = carry
+        x_new = f(x, *consts)
+        change = jnp.max(jnp.abs(x_new - x)) / (jnp.max(jnp.abs(x_new)) + 1e-300)
+        return k + 1, x_new, change
+
+    def more(carry):
+        k, _, change = carry
+        return (k < iters) | ((change > NEWTON_CONVERGED) & (k < iters + NEWTON_EXTRA))
+
+    x = jax.lax.stop_gradient(x)
+    _, x, _ = jax.lax.while_loop(more, body, (0, x, jnp.asarray(jnp.inf, x.dtype)))
+    return jax.lax.stop_gradient(x)
+
+
 def granular_temperature(v: Array, T_g_state: ArrayLike | None, p: Params) -> Array:
     """`T_g` for the rates `v`: the state's value, or n9's stationary value if not carried."""
     return transport.Tg_stationary(v, p) if T_g_state is None else jnp.asarray(T_g_state)
@@ -132,13 +165,8 @@ def solve_mixed(
         else:
             v2 = jax.lax.stop_gradient(jnp.where(unknown, guess, v_known))
         iters = newton_iters if guess is None else max(2, newton_iters - 1)
-        if iters == 2:
-            v2 = jax.lax.stop_gradient(step(v2, False))
-        else:  # a loop, not unrolled: the step appears once in the program
-            v2 = jax.lax.stop_gradient(
-                jax.lax.fori_loop(0, iters - 1, lambda _, x: step(x, False), v2))
-        v_prev = v2
-        v_new, det = step(v2, False, True)
+        v_prev = newton_until_converged(lambda x: step(x, False), v2, iters - 1)
+        v_new, det = step(v_prev, False, True)
     scale = jnp.max(jnp.abs(v_new)) + 1e-300
     return v_new, jnp.max(jnp.abs(v_new - v_prev)) / scale, det
 

@@ -122,3 +122,25 @@ def test_state_between_rho_lp_star_and_rho_lp_is_flagged_loose(params):
         assert Status(int(res.status)) == expected
         if expected == Status.LOOSE:
             assert int(res.fail_index) == 0
+
+
+def test_control_converges_at_the_start_of_a_dense_drained_test():
+    """Found next to the posterior mode of `kfs-drained-hardening`: at these values
+    three warm-started Newton iterations left a correction above the control's
+    tolerance in the first output interval of a dense drained test (TMD22, e0 0.735 at
+    100 kPa), and the curve failed at its start, a jump of 7.5e3 in the potential that
+    the mode sat on. Newton now iterates until converged: the curve is complete, and
+    agrees with the cold solve at every output point's control."""
+    values = {"B0": 9096616915.501474, "xi": 1.5137312097260842, "lambda": 172.43194099808605,
+              "alpha1": 30.300640878392013, "k_c": 8.782572239801299,
+              "h_c": 1025844831.2900159, "c_h": 5.900708509500854,
+              "lambda1": 12.721326955169692, "alpha": 0.78, "rho_cp": 1580.2,
+              "rho_lp": 1290.2}
+    p = models.families.make("hardening", values)
+    scene = models.make_scene("drained_triaxial", 99.9, 0.7351, eps_a_max=0.2447, n=31,
+                              terms=models.Terms(model="hardening"))
+    solver = models.SolverConfig("rk4", substeps=5)
+    res = models.simulate(p, scene, solver)
+    assert Status(int(res.status)) == Status.OK
+    tight = models.simulate(p, scene, models.SolverConfig("rk4", substeps=5, newton_iters=12))
+    np.testing.assert_allclose(np.asarray(res.q), np.asarray(tight.q), rtol=1e-9)
