@@ -202,3 +202,23 @@ def test_a_stuck_chain_is_stopped_naming_the_tests_that_fail_near_it(tmp_path):
     to_latent = _whitening(keys, np.array([at[k] for k in keys]), 0.01 * np.eye(len(keys)))
     msg = _near_chains(prob, to_latent, np.zeros((2, len(keys))), seed=0, n=8)
     assert msg.startswith("near the chains: drained_200kpa fails at 100% (yield, median eps_a")
+
+
+def test_hessian_is_one_sided_at_the_edge_of_a_failing_region():
+    """A mode next to a jump of the potential (a curve that fails a step away): the
+    central difference across it is off by orders of magnitude; the one-sided one is the
+    quadratic's Hessian, and the coordinate is named."""
+
+    from pipeline.calibration.infer import Objective
+
+    def potential(z):
+        a, b = z["a"], z["b"]
+        beyond = a > 1e-6  # a curve fails beyond here: a jump in value and slope
+        return 0.5 * a * a + 1.5 * b * b + 0.5 * a * b + jnp.where(beyond, 7.5e3 + 1e4 * a, 0.0)
+
+    obj = Objective(potential, ["a", "b"])
+    H = obj.hessian(np.zeros(2))
+    np.testing.assert_allclose(H, [[1.0, 0.5], [0.5, 3.0]], rtol=1e-6, atol=1e-6)
+    assert obj.edges == ["a"]
+    obj.hessian(np.array([-1.0, 0.0]))  # away from the edge: central, nothing named
+    assert obj.edges == []

@@ -360,3 +360,30 @@ samples = 300
     assert row["elpd_loo"] == pytest.approx(-65.0)
     assert row["elpd_loo_se"] == pytest.approx(np.sqrt(3 * np.var(x)))
     assert row["pareto_k_bad"] == 2 and row["kfold_tests"] == 1
+
+
+def test_whole_test_loo_survives_a_stuck_chain():
+    """A stuck chain repeats one extreme log-likelihood of a test (found on
+    `kfs-undrained-hardening`: -6.3e15 in 214 draws); PSIS cannot fit that tail and the
+    report crashed. Per test: the others keep ArviZ's PSIS values, the stuck one gets the
+    plain importance-sampling estimate and k = inf."""
+    from scipy.special import logsumexp
+
+    from pipeline.studies.literature import _loo_per_test
+
+    rng = np.random.default_rng(0)
+    ll = rng.normal(-300.0, 3.0, (2, 300, 3))
+    ll[1, :, 2] = -6.3e15  # chain 1 stuck where test 2 fails badly
+    with pytest.raises(ValueError):
+        az.loo(az.from_dict({"posterior": {"x": np.zeros((2, 300))},
+                             "log_likelihood": {"all": ll}}), var_name="all", pointwise=True)
+    res = _loo_per_test(ll)
+    for i in (0, 1):
+        one = az.loo(az.from_dict({"posterior": {"x": np.zeros((2, 300))},
+                                   "log_likelihood": {"all": ll[..., i:i + 1]}}),
+                     var_name="all", pointwise=True)
+        assert res.elpd_i[i] == pytest.approx(float(np.ravel(one.elpd_i)[0]), rel=1e-12)
+        assert np.isfinite(res.pareto_k[i])
+    assert res.pareto_k[2] == np.inf
+    want = -(logsumexp(-ll[..., 2].ravel()) - np.log(600))
+    assert res.elpd_i[2] == pytest.approx(want, rel=1e-12)

@@ -143,6 +143,7 @@ class Objective:
 
         self.keys = keys
         self._vg = jax.jit(jax.value_and_grad(potential))
+        self.edges: list[str] = []  # coordinates where the last Hessian met a jump
 
     def latent(self, x: np.ndarray) -> dict:
         import jax.numpy as jnp
@@ -154,13 +155,31 @@ class Objective:
         return float(v), np.array([float(g[k]) for k in self.keys])
 
     def hessian(self, x: np.ndarray, h: float = 1e-5) -> np.ndarray:
-        """Central differences of the gradient (no second-order program to compile)."""
+        """Differences of the gradient (no second-order program to compile): central, or
+        one-sided away from a jump of the potential.
+
+        A mode can lie at the edge of a region where a curve fails (the potential jumps
+        there: a held or rejected curve); a central difference across that edge gave
+        entries of 4e8 and a Laplace covariance 1e-4 of the posterior width, which NUTS
+        then crossed with trees of maximal depth. The coordinates where a side jumped are
+        kept in `self.edges`.
+        """
         n = len(x)
         H = np.empty((n, n))
+        v0, g0 = self(x)
+        self.edges = []
         for i in range(n):
             e = np.zeros(n)
             e[i] = h
-            H[:, i] = (self(x + e)[1] - self(x - e)[1]) / (2 * h)
+            (vp, gp), (vm, gm) = self(x + e), self(x - e)
+            # a smooth potential changes by ~ g h (plus h^2 terms); far more is a jump
+            jump = max(1.0, 100.0 * abs(g0[i]) * h)
+            up, down = abs(vp - v0) <= jump, abs(vm - v0) <= jump
+            if up == down:  # both smooth, or both across a jump
+                H[:, i] = (gp - gm) / (2 * h)
+            else:
+                self.edges.append(self.keys[i])
+                H[:, i] = (gp - g0) / h if up else (g0 - gm) / h
         return 0.5 * (H + H.T)
 
 
@@ -449,10 +468,16 @@ def run_job(job: Job, progress: bool = True) -> Path:
         if not np.isfinite(map_pot):
             raise UserError(f"{job.path}: no finite posterior at any of {len(starts)} starting "
                             f"points (prior median and draws): {prior_failures(prob, starts)}")
+        if H is not None:  # at the winning mode (the last Hessian may be another start's)
+            H = obj.hessian(x_map)
         cov = laplace_covariance(H)
         if progress:
             print(f"[{job.name}] MAP potential {map_pot:.2f}; Laplace covariance "
                   + ("used" if cov is not None else "not usable (identity)"), flush=True)
+            if obj.edges:
+                print(f"[{job.name}] the mode lies at the edge of a region where a curve "
+                      f"fails (along {', '.join(obj.edges)}): its Hessian is one-sided there",
+                      flush=True)
         ckpt = {"hash": jhash, "version": CHECKPOINT_VERSION,
                 "init": dict(zip(obj.keys, x_map, strict=True)), "map_potential": map_pot,
                 "laplace_cov": cov, "state": None, "samples": [], "extra": [], "drawn": 0,

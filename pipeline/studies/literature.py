@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 from functools import partial
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -128,8 +129,40 @@ def loo_table(run_dir: Path):
 
     dt = az.from_netcdf(str(run_dir / "posterior.nc"))
     post = {v: np.asarray(dt.posterior[v].values) for v in dt.posterior.data_vars}
-    tree = az.from_dict({"posterior": post, "log_likelihood": {"all": test_loglik(dt)}})
-    return az.loo(tree, var_name="all", pointwise=True), tree
+    ll = test_loglik(dt)
+    tree = az.from_dict({"posterior": post, "log_likelihood": {"all": ll}})
+    try:
+        return az.loo(tree, var_name="all", pointwise=True), tree
+    except ValueError:  # PSIS cannot fit a tail that is one repeated value
+        return _loo_per_test(ll), tree
+
+
+def _loo_per_test(ll: np.ndarray) -> SimpleNamespace:
+    """Whole-test PSIS-LOO one test at a time, for draws where PSIS fails on some test
+    (a stuck chain repeats one extreme log-likelihood, so the tail has no spread). Such a
+    test gets the plain importance-sampling estimate `-log mean exp(-ll)` and `k = inf`:
+    counted as unreliable, not dropped."""
+    import arviz as az
+    from scipy.special import logsumexp
+
+    elpd, k, p, good = [], [], 0.0, None
+    for i in range(ll.shape[-1]):
+        col = ll[..., i : i + 1]
+        try:
+            one = az.loo(az.from_dict({"posterior": {"x": np.zeros(col.shape[:2])},
+                                       "log_likelihood": {"all": col}}),
+                         var_name="all", pointwise=True)
+            elpd.append(float(np.ravel(one.elpd_i)[0]))
+            k.append(float(np.ravel(one.pareto_k)[0]))
+            p, good = p + float(one.p), float(one.good_k)
+        except ValueError:
+            flat = -col.ravel()
+            elpd.append(float(-(logsumexp(flat) - np.log(flat.size))))
+            k.append(np.inf)
+    n = ll.shape[0] * ll.shape[1]
+    return SimpleNamespace(elpd_i=np.array(elpd), pareto_k=np.array(k), p=p,
+                           good_k=good if good is not None else min(1 - 1 / np.log10(n), 0.7),
+                           n_data_points=ll.shape[-1])
 
 
 def _pair_figure(run_dir: Path, names: list[str], path: Path) -> None:
