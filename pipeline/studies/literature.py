@@ -383,6 +383,8 @@ def median_checks(dest: Path) -> pd.DataFrame:
     against the measured one (drained: is the sign right, contraction against dilation?)
     and its peak `|q|` relative to the measured peak, with the axial strain where each
     peaks (drained and undrained: how soon the model's hardening ends)."""
+    import jax
+
     from pipeline.calibration.job import load_job
     from pipeline.calibration.predict import point_curves
 
@@ -391,6 +393,9 @@ def median_checks(dest: Path) -> pd.DataFrame:
         f = dest / name / "params_fitted.json"
         if set_name not in ("drained", "undrained") or not f.is_file():
             continue
+        # one compiled program per test and job: kept, they exhausted the process's memory
+        # maps after a calibration ("LLVM compilation error: Cannot allocate memory")
+        jax.clear_caches()
         fit = json.loads(f.read_text())
         values = {**fit.get("fixed", {}), **{k: v["median"] for k, v in fit["parameters"].items()}}
         job = load_job(JOBS_DIR / name / "job.toml")
