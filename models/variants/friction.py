@@ -37,9 +37,16 @@ def pressure_scale(u: Array) -> Array:
     return DELTA_REF / jnp.maximum(-jnp.sum(u), DELTA_FLOOR)
 
 
-def relaxation(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params) -> tuple[Array, Array]:
+def scaled_relaxation(u: Array, T_g: ArrayLike, p: Params,
+                      shear: ArrayLike = 1.0) -> tuple[Array, Array]:
+    """`1/tau = lambda shear (Delta_r/Delta) T_g`, `1/tau1 = lambda1 (Delta_r/Delta) T_g`:
+    this variant's rates, with the factor `shear` on `1/tau` that later variants set."""
     c = pressure_scale(u) * T_g
-    return p.lambda_ * c, p.lambda1 * c
+    return p.lambda_ * shear * c, p.lambda1 * c
+
+
+def relaxation(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params) -> tuple[Array, Array]:
+    return scaled_relaxation(u, T_g, p)
 
 
 strain_rate, stress = alpha1_terms(lambda u, rho, p: p.alpha1 * pressure_scale(u))

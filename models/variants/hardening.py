@@ -29,7 +29,7 @@ from ..params import Params, ParamSpec
 from .base import Variant, deviator
 from .critical import PARAMS as CRITICAL_PARAMS
 from .critical import strain_rate, stress
-from .friction import pressure_scale
+from .friction import pressure_scale, scaled_relaxation
 
 PARAMS = (
     *CRITICAL_PARAMS,
@@ -50,10 +50,8 @@ def steady_shear_ratio(u: Array, p: Params) -> Array:
 
 
 def relaxation(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params) -> tuple[Array, Array]:
-    c = pressure_scale(u) * T_g
     c_h = p.extra["c_h"]
-    slowing = (1.0 + c_h) / (1.0 + c_h * steady_shear_ratio(u, p))
-    return p.lambda_ * slowing * c, p.lambda1 * c
+    return scaled_relaxation(u, T_g, p, (1.0 + c_h) / (1.0 + c_h * steady_shear_ratio(u, p)))
 
 
 VARIANT = Variant(

@@ -25,7 +25,7 @@ from ..params import Params, ParamSpec
 from .base import Variant, deviator
 from .critical import PARAMS as CRITICAL_PARAMS
 from .critical import strain_rate, stress
-from .friction import pressure_scale
+from .friction import scaled_relaxation
 
 PARAMS = (
     *CRITICAL_PARAMS,
@@ -44,9 +44,7 @@ def lode_measure(u: Array) -> Array:
 
 
 def relaxation(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params) -> tuple[Array, Array]:
-    c = pressure_scale(u) * T_g
-    lam = p.lambda_ * (1.0 + p.extra["kappa"] * lode_measure(u))
-    return lam * c, p.lambda1 * c
+    return scaled_relaxation(u, T_g, p, 1.0 + p.extra["kappa"] * lode_measure(u))
 
 
 VARIANT = Variant(
