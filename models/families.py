@@ -37,6 +37,11 @@ def registry(model: str) -> dict[str, ParamSpec]:
     return {**GSH_REGISTRY, **VARIANTS[model].specs}
 
 
+def coordinates(model: str) -> dict[str, str]:
+    """The sampling coordinates `model`'s variant sets for shared parameters."""
+    return {} if is_hypoplastic(model) else VARIANTS[model].coordinates
+
+
 def own_specs(model: str) -> dict[str, ParamSpec]:
     """The parameters `model`'s variant registers itself (none for the families' own)."""
     return {} if is_hypoplastic(model) else VARIANTS[model].specs

@@ -11,7 +11,7 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `zeta1` with `eta1` free | `log(zeta1/eta1)` |
 | `gamma1` with `eta1` free | `log(gamma1/eta1)` (so `Lambda` moves with `lambda` alone) |
 | `B0` with `alpha` free | `log K`, `K = B0 (1-alpha)^(5/2)` |
-| `alpha1` | `alpha1` itself |
+| `alpha1` | `alpha1` itself (`log alpha1` in `critical`, `lode`, `hardening`, where it is > 0) |
 | `rho_cp` (GSH) | `log(rho_cp - max rho0)`, above every test's initial density |
 | `rho_lp` (GSH) | `log(min rho0 - rho_lp)`, below every test's initial density |
 | a variant's own (`k_c`, `kappa`, ...) | the coordinate it registers (`log`; `logit` in (0, 1)) |
@@ -61,7 +61,7 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
-from .families import is_hypoplastic, own_specs, registry
+from .families import coordinates, is_hypoplastic, own_specs, registry
 from .integrate import SolverConfig, default_solver, simulate
 from .params import Params
 from .scenes import Scene
@@ -82,6 +82,8 @@ def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:
         if name in ("e_d0", "e_i0") and "e_c0" in free:
             return "fraction:e_c0" if name == "e_d0" else "excess:e_c0"
         return "log"
+    if name in coordinates(model):
+        return coordinates(model)[name]
     if name == "alpha":
         return "logit1m"
     if name == "alpha1":
@@ -115,8 +117,13 @@ def packing_gap(name: str, value: float, rho0_range: tuple[float, float] | None)
 
 def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
                   model: str = "seed", rho0_range: tuple[float, float] | None = None) -> float:
-    """Canonical value -> sampling coordinate (for prior locations and initial points)."""
+    """Canonical value -> sampling coordinate (for prior locations and initial points);
+    `ValueError` naming the parameter where the value lies outside the coordinate's range."""
     c = coordinate(name, free, model)
+    if c in ("log", "K") and not value > 0:
+        raise ValueError(f"{name} = {value:g} must be > 0 (it is sampled as log {name})")
+    if c in ("logit", "logit1m") and not 0 < value < 1:
+        raise ValueError(f"{name} = {value:g} must lie in (0, 1)")
     if c in PACKING.values():
         return float(np.log(packing_gap(name, value, rho0_range)))
     if c.startswith("fraction:"):

@@ -227,3 +227,43 @@ def test_a_prior_centre_that_excludes_a_test_is_named_in_one_line(tmp_path):
                                         r"the densest test's rho0 = 1472.2 kg/m\^3 \(test "
                                         r"'drained_100kpa', e0 = 0.8\)"):
         build_problem(job)
+
+
+@pytest.mark.parametrize("model", ["critical", "lode", "hardening"])
+def test_alpha1_is_sampled_in_log_where_it_is_a_dilatancy(model):
+    """In the critical-state variants `alpha1 > 0` by their physics: any latent value maps to
+    a positive `alpha1`, `exp` of the latent, and the prior centre maps back to itself; in
+    `alpha1` and `friction` (either sign allowed) it stays sampled as itself."""
+    from models import make_params
+    from models.likelihood import ModelSpec, Prior, constrain, coordinate, to_coordinate
+
+    free = ("alpha1", "k_c")
+    assert coordinate("alpha1", free, model) == "log"
+    assert coordinate("alpha1", free, "alpha1") == coordinate("alpha1", free, "friction") \
+        == "identity"
+    base = make_params({"alpha1": 30.0})
+    values = base.to_dict()
+    z0 = to_coordinate("alpha1", 30.0, free, values, model)
+    assert z0 == pytest.approx(np.log(30.0), rel=1e-14)
+    spec = ModelSpec(free=free, priors={n: Prior(0.0, 1.0) for n in free}, model=model)
+    for z in (-40.0, -3.0, 0.0, z0, 5.0):
+        v = constrain(spec, {"alpha1": jnp.asarray(z), "k_c": jnp.asarray(0.0)}, base)
+        assert float(v["alpha1"]) == pytest.approx(np.exp(z), rel=1e-14)
+        assert float(v["alpha1"]) > 0.0
+
+
+def test_a_prior_centre_outside_a_log_coordinate_is_named_in_one_line(tmp_path):
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.job import load_job
+    from pipeline.io import UserError
+
+    text = (BUNDLED / "job.toml").read_text().replace('model = "seed"', 'model = "critical"')
+    text = text.replace('free = ["B0", "alpha", "lambda", "lambda1"]',
+                        'free = ["lambda", "alpha1"]').replace("alpha1 = 0.0\n", "")
+    text += "\n[params.priors.alpha1]\nloc = -2.0\n"
+    for f in BUNDLED.glob("*.csv"):
+        (tmp_path / f.name).write_text(f.read_text())
+    (tmp_path / "job.toml").write_text(text)
+    with pytest.raises(UserError, match=r"prior centre of alpha1 = -2 must be > 0 \(it is "
+                                        r"sampled as log alpha1\) with model 'critical'"):
+        build_problem(load_job(tmp_path / "job.toml", output=tmp_path / "out"))

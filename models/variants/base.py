@@ -10,7 +10,9 @@ A variant may (docs/physics.md, "Variants")
   `(u, rho, T_g)`; they must stay `>= 0`, which keeps the dissipation
   `pi : (d_t u_reversible - d_t u) >= 0`;
 - register parameters of its own (unit, bounds, default, sampling coordinate, prior
-  width), carried in `Params.extra`, and say which parameters a new calibration frees.
+  width), carried in `Params.extra`, and say which parameters a new calibration frees;
+- sample a shared parameter in another coordinate where its physics fixes the sign
+  (`alpha1` in log where it is a dilatancy that must stay positive).
 
 Everything else (energy, `T_g` balance, control, integrator) is shared. The physical
 checks every variant passes are in tests/test_variants.py.
@@ -86,6 +88,9 @@ class Variant:
     params: tuple[ParamSpec, ...] = ()  # parameters it registers itself (Params.extra)
     free: tuple[str, ...] = ("B0", "xi", "lambda", "lambda1")  # a new calibration's free set
     priors: dict[str, dict[str, float]] = field(default_factory=dict)  # beside the defaults
+    # how it samples shared parameters where its physics fixes their sign (e.g. `alpha1`
+    # "log"), instead of the family's coordinate (models.likelihood.coordinate)
+    coordinates: dict[str, str] = field(default_factory=dict)
     fixed: dict[str, float] = field(default_factory=lambda: {"alpha": 0.78})
 
     @property

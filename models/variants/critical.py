@@ -69,6 +69,14 @@ def dilatancy_coefficient(u: Array, rho: ArrayLike, p: Params) -> Array:
 
 strain_rate, stress = alpha1_terms(dilatancy_coefficient)
 
+# D ~ psi of a few per unit shear strain needs alpha1 k_c u_s Delta_r/(Delta (1-alpha)) of
+# O(1), i.e. alpha1 of O(10-100) with k_c of a few. alpha1 > 0 here (dense specimens
+# dilate), and the data see mostly the product alpha1 k_c: in log coordinates that ridge
+# is a straight line, which the sampler's Laplace whitening removes; with alpha1 in its
+# own units it was curved, and two chains of KFS drained sat at two points of it.
+DILATANCY_PRIOR = {"alpha1": {"loc": 30.0, "scale": 1.0}}
+DILATANCY_COORDINATES = {"alpha1": "log"}
+
 
 VARIANT = Variant(
     "critical", "friction with alpha1 ~ (1 - k_c psi): a critical density line "
@@ -76,7 +84,5 @@ VARIANT = Variant(
     strain_rate=strain_rate, stress=stress, relaxation=relaxation,
     uses=("alpha1",), params=PARAMS,
     free=("B0", "xi", "lambda", "lambda1", "alpha1", "k_c", "h_c"),
-    # D ~ psi of a few per unit shear strain needs alpha1 k_c u_s Delta_r/(Delta (1-alpha))
-    # of O(1), i.e. alpha1 of O(10-100) with k_c of a few
-    priors={"alpha1": {"loc": 30.0, "scale": 30.0}},
+    priors=DILATANCY_PRIOR, coordinates=DILATANCY_COORDINATES,
 )

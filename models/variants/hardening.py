@@ -27,8 +27,8 @@ from jax.typing import ArrayLike
 
 from ..params import Params, ParamSpec
 from .base import Variant, deviator
+from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, strain_rate, stress
 from .critical import PARAMS as CRITICAL_PARAMS
-from .critical import strain_rate, stress
 from .friction import pressure_scale, scaled_relaxation
 
 PARAMS = (
@@ -60,6 +60,6 @@ VARIANT = Variant(
     strain_rate=strain_rate, stress=stress, relaxation=relaxation,
     uses=("alpha1",), params=PARAMS,
     free=("B0", "xi", "lambda", "lambda1", "alpha1", "k_c", "h_c", "c_h"),
-    priors={"alpha1": {"loc": 30.0, "scale": 30.0}},
+    priors=DILATANCY_PRIOR, coordinates=DILATANCY_COORDINATES,
 )
 

@@ -23,8 +23,8 @@ from jax.typing import ArrayLike
 
 from ..params import Params, ParamSpec
 from .base import Variant, deviator
+from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, strain_rate, stress
 from .critical import PARAMS as CRITICAL_PARAMS
-from .critical import strain_rate, stress
 from .friction import scaled_relaxation
 
 PARAMS = (
@@ -53,5 +53,5 @@ VARIANT = Variant(
     strain_rate=strain_rate, stress=stress, relaxation=relaxation,
     uses=("alpha1",), params=PARAMS,
     free=("B0", "xi", "lambda", "lambda1", "alpha1", "k_c", "h_c", "kappa"),
-    priors={"alpha1": {"loc": 30.0, "scale": 30.0}},
+    priors=DILATANCY_PRIOR, coordinates=DILATANCY_COORDINATES,
 )

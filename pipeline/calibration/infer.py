@@ -81,15 +81,21 @@ def build_problem(job: Job) -> Problem:
     # every test, held out too: the packing densities must admit each initial state
     rho0 = {t.name: t.rho_s / (1.0 + t.e0) for t in (*job.tests, *job.holdout)}
     rho0_range = (min(rho0.values()), max(rho0.values()))
-    try:
-        priors = {n: Prior(to_coordinate(n, values[n], job.free, values, job.model, rho0_range),
-                           float(job.priors.get(n, {}).get("scale", 1.0))) for n in job.free}
-    except ValueError as exc:
-        side = max if "densest" in str(exc) else min
-        which = side(rho0, key=rho0.get)
-        raise UserError(f"{job.path}: prior centre {exc} (test '{which}', e0 = "
-                        f"{next(t.e0 for t in (*job.tests, *job.holdout) if t.name == which):g})"
-                        ) from None
+    priors = {}
+    for n in job.free:
+        try:
+            priors[n] = Prior(to_coordinate(n, values[n], job.free, values, job.model,
+                                            rho0_range),
+                              float(job.priors.get(n, {}).get("scale", 1.0)))
+        except ValueError as exc:
+            if n not in ("rho_cp", "rho_lp"):
+                raise UserError(f"{job.path}: prior centre of {exc} with model "
+                                f"'{job.model}'") from None
+            # the packing density that admits no test: name the test that bounds it
+            which = (max if n == "rho_cp" else min)(rho0, key=rho0.get)
+            e0 = next(t.e0 for t in (*job.tests, *job.holdout) if t.name == which)
+            raise UserError(f"{job.path}: prior centre {exc} (test '{which}', e0 = {e0:g})"
+                            ) from None
     spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise,
                      noise_scale=job.noise_scale, yield_edge=job.yield_edge, model=job.model,
                      solver=tuple(sorted(job.solver.items())), rho0_range=rho0_range)
@@ -426,9 +432,13 @@ def _near_chains(prob: Problem, to_latent, w: np.ndarray, seed: int, n: int = 64
 
 def _job_hash(job: Job) -> str:
     """The job file, its data and the settings changed in memory (`--quick`, benchmarks):
-    a checkpoint of another setting is not resumed."""
+    a checkpoint of another setting is not resumed, nor one whose latent coordinates a
+    newer version samples differently."""
+    from models.likelihood import coordinate
+
     h = hashlib.sha256(job.source.encode())
     h.update(repr((sorted(job.sampler.items()), sorted(job.solver.items()))).encode())
+    h.update(repr([coordinate(n, job.free, job.model) for n in job.free]).encode())
     for t in job.tests:  # held-out tests do not change the posterior
         h.update(Path(t.file).read_bytes())
     return h.hexdigest()[:16]
