@@ -306,7 +306,11 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
     reaches the outputs or the gradient) and the failure's time is the start of that
     step, where the state is still valid.
     """
-    h = (ts[1] - ts[0]) / substeps
+    n = ts.shape[0]
+    # the last output time is one more pass of the loop with a step of zero: its first
+    # stage is the control there, and the field appears in the program once (not again
+    # for the end point), at the cost of one interval's stages at run time
+    hs = jnp.where(jnp.arange(n) < n - 1, (ts[1] - ts[0]) / substeps, 0.0)
 
     c = jnp.array([0.0, 0.5, 0.5, 1.0])  # stage offsets (of h) ...
     # ... and their times, the end stages nudged inside the step: a prescribed rate that
@@ -317,7 +321,7 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
     _, aux0 = field(ts[0], z0, None)
     det0 = aux0[3]
 
-    def rk4_step(z, guess, t, aux):
+    def rk4_step(z, guess, t, h, aux):
         def stage(i, carry):  # the stages in a loop: the field appears once in the program
             k, acc, guess, aux, code = carry
             k, a = field(t + tc[i] * h, z + c[i] * h * k, guess)
@@ -330,11 +334,16 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
         _, acc, guess, aux, code = jax.lax.fori_loop(0, 4, stage, init)
         return z + h * acc, guess, aux, code
 
-    def interval(carry, t_k):
+    def interval(carry, x):
+        t_k, h = x
+
         def substep(i, carry):  # aux: the control at t_k, from the first stage of substep 0
             z, guess, aux, fail = carry
-            z_new, guess_new, a1, code = rk4_step(z, guess, t_k + i * h, aux)
+            z_new, guess_new, a1, code = rk4_step(z, guess, t_k + i * h, h, aux)
             aux = jax.tree.map(lambda new, old: jnp.where(i == 0, new, old), a1, aux)
+            # the end point's pass (h = 0) integrates nothing: a failure there is the end
+            # point's own, which its flags report (as before this pass existed)
+            code = jnp.where(h > 0, code, Status.OK)
             failed = (fail[0] != Status.OK) | (code != Status.OK)
             first = (fail[0] == Status.OK) & (code != Status.OK)
             fail = (jnp.where(first, code, fail[0]), jnp.where(first, t_k + i * h, fail[1]))
@@ -350,11 +359,7 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
         return (z, guess, aux, fail), (carry[0], aux)
 
     fail0 = (jnp.asarray(Status.OK), jnp.asarray(jnp.inf))
-    (z_end, guess, _, fail), (zs, auxs) = jax.lax.scan(
-        interval, (z0, aux0[0], aux0, fail0), ts[:-1])
-    _, aux_end = field(ts[-1], z_end, guess)
-    zs = jnp.concatenate([zs, z_end[None]])
-    auxs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), auxs, aux_end)
+    (_, _, _, fail), (zs, auxs) = jax.lax.scan(interval, (z0, aux0[0], aux0, fail0), (ts, hs))
     return zs, auxs, fail
 
 
