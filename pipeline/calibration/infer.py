@@ -188,6 +188,36 @@ class Objective:
                 H[:, i] = (gp - g0) / h if up else (g0 - gm) / h
         return 0.5 * (H + H.T)
 
+    def traced(self):
+        """The potential as a JAX function of one latent vector (`keys` order) whose value
+        and gradient are this object's compiled program, called back from the host.
+
+        NUTS differentiates its `potential_fn` inside its own compiled sampler: inlined
+        there, the potential's gradient was compiled a second time (about as long as for
+        the MAP search) and ran several times slower inside the sampler's loops than the
+        same program on its own (`gsh bench infer`, README). Called back, the sampler's
+        program holds only the tree building. The chains of `chain_method="parallel"`
+        call back from their own threads and run concurrently.
+        """
+        import jax
+        import jax.numpy as jnp
+
+        def host(x):
+            v, g = self(np.asarray(x, np.float64))
+            return np.float64(v), g
+
+        def value_and_grad(x):
+            shapes = (jax.ShapeDtypeStruct((), jnp.float64),
+                      jax.ShapeDtypeStruct(x.shape, jnp.float64))
+            return jax.pure_callback(host, shapes, x, vmap_method="sequential")
+
+        @jax.custom_vjp
+        def potential(x):
+            return value_and_grad(x)[0]
+
+        potential.defvjp(value_and_grad, lambda g, ct: (ct * g,))
+        return potential
+
 
 def latent_keys(prob: Problem) -> list[str]:
     from models.likelihood import latent_names
@@ -392,6 +422,12 @@ def _starting_points(obj: Objective, x_map: np.ndarray, L: np.ndarray, key, chai
     return w
 
 
+def _stacked(latent: dict, keys: list[str]):
+    import jax.numpy as jnp
+
+    return jnp.stack([latent[k] for k in keys], axis=-1)
+
+
 def _whitening(keys: list[str], x_map: np.ndarray, L: np.ndarray):
     """`w -> {key: x_map + L w}` for a trailing axis of `w` (jax or numpy arrays)."""
 
@@ -467,12 +503,12 @@ def run_job(job: Job, progress: bool = True) -> Path:
     key = jax.random.PRNGKey(job.seed)
     k_map, k_mcmc, k_pp = jax.random.split(key, 3)
     potential = make_potential(prob.spec, prob.base, prob.groups, prob.obs)
+    obj = Objective(potential, latent_keys(prob))  # one compiled gradient for MAP and NUTS
     map_steps = int(job.setting("map_steps"))
     if ckpt is None:
         if progress:
             print(f"[{job.name}] MAP: prior screening, {map_steps} Adam steps and Newton from "
                   "the best starts", flush=True)
-        obj = Objective(potential, latent_keys(prob))
         starts = prior_draws(prob, obj.keys, int(job.setting("map_starts")), job.seed)
         x_map, map_pot, H = find_map(obj, starts, map_steps)
         if not np.isfinite(map_pot):
@@ -498,7 +534,9 @@ def run_job(job: Job, progress: bool = True) -> Path:
     # (shrinkage towards 1e-3 I) no longer swamps tightly constrained, correlated directions,
     # which otherwise forced small steps and trees of depth 8 in the early warmup
     to_latent = _whitening(*_laplace(ckpt))
-    kernel = NUTS(potential_fn=lambda w: potential(to_latent(w)), dense_mass=True,
+    traced = obj.traced()
+    kernel = NUTS(potential_fn=lambda w: traced(_stacked(to_latent(w), obj.keys)),
+                  dense_mass=True,
                   target_accept_prob=float(job.setting("target_accept")),
                   max_tree_depth=int(job.setting("max_tree_depth")))
     init = jnp.asarray(ckpt["init_w"])
