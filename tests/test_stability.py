@@ -7,24 +7,23 @@ import pytest
 from pipeline.studies.stability import cases, float32_row, run_case
 
 CASES = {c.name: c for c in cases()}
+# the stiffness ratio (fastest over slowest rate) each stiff case must reach, so that the
+# set spans the range it claims
+STIFFNESS = {"stiff_Tg_b0_1e-01": 1e3, "stiff_Tg_b0_1e-05": 1e7}
 
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_no_unflagged_nonfinite(name):
     row = run_case(CASES[name], small=True, repeats=1)
     assert row["outputs_finite_at_valid"], row
+    if name in STIFFNESS:
+        assert row["stiffness_ratio"] >= STIFFNESS[name], row
     if row["status"] == "ok":
         assert row["gradient_finite"], row
         assert row["valid_points"] == row["points"]
     else:  # a flagged curve says where it ends
         assert row["valid_points"] < row["points"], row
     assert row["as_expected"], row
-
-
-def test_stiff_cases_span_the_requested_range():
-    ratios = [run_case(CASES[n], small=True, repeats=1)["stiffness_ratio"]
-              for n in ("stiff_Tg_b0_1e-01", "stiff_Tg_b0_1e-05")]
-    assert ratios[0] >= 1e3 and ratios[1] >= 1e7, ratios
 
 
 def test_float32_is_finite_or_flagged_and_close_to_float64():
