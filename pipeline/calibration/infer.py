@@ -142,7 +142,7 @@ def scene_of_test(job: Job, t, base, spec):
 class Objective:
     """The potential of a problem as a function of one vector (latent names in sorted
     order), with its gradient; one compiled `value_and_grad` serves Adam, the Newton
-    polish, the Hessian and the starting points."""
+    polish, the Hessian, the starting points and NUTS (`traced`)."""
 
     def __init__(self, potential, keys: list[str]):
         import jax
