@@ -193,11 +193,11 @@ class Objective:
         and gradient are this object's compiled program, called back from the host.
 
         NUTS differentiates its `potential_fn` inside its own compiled sampler: inlined
-        there, the potential's gradient was compiled a second time (about as long as for
-        the MAP search) and ran several times slower inside the sampler's loops than the
-        same program on its own (`gsh bench infer`, README). Called back, the sampler's
-        program holds only the tree building. The chains of `chain_method="parallel"`
-        call back from their own threads and run concurrently.
+        there, the potential's gradient was compiled again for the warmup and once more
+        for the draws (bundled job, empty cache: 286 s against 197 s called back; README,
+        "Calibration"). Called back, the sampler's program holds only the tree building.
+        The chains of `chain_method="parallel"` call back from their own threads and run
+        concurrently.
         """
         import jax
         import jax.numpy as jnp
@@ -422,12 +422,6 @@ def _starting_points(obj: Objective, x_map: np.ndarray, L: np.ndarray, key, chai
     return w
 
 
-def _stacked(latent: dict, keys: list[str]):
-    import jax.numpy as jnp
-
-    return jnp.stack([latent[k] for k in keys], axis=-1)
-
-
 def _whitening(keys: list[str], x_map: np.ndarray, L: np.ndarray):
     """`w -> {key: x_map + L w}` for a trailing axis of `w` (jax or numpy arrays)."""
 
@@ -533,9 +527,10 @@ def run_job(job: Job, progress: bool = True) -> Path:
     # the posterior is then near a standard normal, and NumPyro's mass-matrix regularisation
     # (shrinkage towards 1e-3 I) no longer swamps tightly constrained, correlated directions,
     # which otherwise forced small steps and trees of depth 8 in the early warmup
-    to_latent = _whitening(*_laplace(ckpt))
+    keys, x_map, L = _laplace(ckpt)  # latent names sorted, as `obj.keys`
+    to_latent = _whitening(keys, x_map, L)
     traced = obj.traced()
-    kernel = NUTS(potential_fn=lambda w: traced(_stacked(to_latent(w), obj.keys)),
+    kernel = NUTS(potential_fn=lambda w: traced(jnp.asarray(x_map) + w @ jnp.asarray(L).T),
                   dense_mass=True,
                   target_accept_prob=float(job.setting("target_accept")),
                   max_tree_depth=int(job.setting("max_tree_depth")))
