@@ -130,7 +130,7 @@ JOB: dict[str, tuple[Key, ...]] = {
         Key("scale", "number", 1.0, "prior standard deviation in the parameter's sampling "
             "coordinate (`models/likelihood.py`): for `log x` coordinates (positive "
             "parameters) a scale of 1 is a factor e = 2.7 either way; `alpha1` is sampled as "
-            "itself (as `log alpha1` in `critical`, `lode`, `hardening`); "
+            "itself (as `log alpha1` in `critical`, `lode`, `hardening`, `lode_hardening`); "
             "`lambda1`, `zeta1`, `gamma1` as logs of their ratio to `lambda`/`eta1` "
             "when that one is free; `B0` as log K with `alpha` free"),
     ),

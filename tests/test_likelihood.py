@@ -229,7 +229,7 @@ def test_a_prior_centre_that_excludes_a_test_is_named_in_one_line(tmp_path):
         build_problem(job)
 
 
-@pytest.mark.parametrize("model", ["critical", "lode", "hardening"])
+@pytest.mark.parametrize("model", ["critical", "lode", "hardening", "lode_hardening"])
 def test_alpha1_is_sampled_in_log_where_it_is_a_dilatancy(model):
     """In the critical-state variants `alpha1 > 0` by their physics: any latent value maps to
     a positive `alpha1`, `exp` of the latent, and the prior centre maps back to itself; in

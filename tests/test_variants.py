@@ -13,7 +13,7 @@ from models.variants import VARIANTS
 
 from . import reference
 
-NEW = ("friction", "critical", "lode", "hardening")
+NEW = ("friction", "critical", "lode", "hardening", "lode_hardening")
 # alpha1 of O(10) makes its term matter (u* ~ 1e-3); k_c, kappa at their defaults
 VALUES = {"alpha1": 12.0}
 REDUCED = dict(Tg="stationary", P_T=False, viscous=False)
@@ -84,7 +84,8 @@ def test_agrees_with_reference_integration(model, kind, p0, e0, direction):
 @pytest.mark.parametrize(("model", "names"), [("friction", ("lambda1", "alpha1")),
                                               ("critical", ("k_c", "h_c", "n_c")),
                                               ("lode", ("kappa", "k_c")),
-                                              ("hardening", ("c_h", "lambda"))])
+                                              ("hardening", ("c_h", "lambda")),
+                                              ("lode_hardening", ("kappa", "c_h"))])
 def test_gradient_of_own_parameters_matches_finite_differences(model, names):
     p = _params(model)
     scene = models.make_scene("drained_triaxial", 150.0, 0.8, eps_a_max=0.1, n=21,
@@ -166,29 +167,39 @@ def test_variant_parameters_registered_and_checked():
     assert float(p.with_values({"k_c": 2.0}).value("k_c")) == 2.0
 
 
-def test_hardening_shear_law_closed_form():
+@pytest.mark.parametrize(("model", "kappa", "sign"), [("hardening", 0.0, 1.0),
+                                                     ("lode_hardening", 0.25, 1.0),
+                                                     ("lode_hardening", 0.25, -1.0)])
+def test_hardening_shear_law_closed_form(model, kappa, sign):
     """Pure shear along `u*` at the quasi-static `T_g = f v_s` (`gamma0 = 0`, so n9 gives
-    `f = sqrt(eta1/gamma1)` exactly): `d u_s/dt = (1-alpha) v_s (1 - x)/(1 + c_h x)`,
-    `x = u_s/u_c` [derived in models/variants/hardening.py]; `c_h = 0` is `critical`."""
+    `f = sqrt(eta1/gamma1)` exactly): `d u_s/dt = (1-alpha) v_s (1 - x')/(1 + c_h x')`,
+    `x' = g u_s/u_c`, `g = 1 + kappa s`, `s = -1` in compression and `+1` in extension
+    [derived in models/variants/hardening.py, lode_hardening.py]; `c_h = 0` is
+    `critical` (`lode`)."""
     from models.variants.hardening import steady_shear_ratio
 
     rng = np.random.default_rng(5)
+    g = 1.0 - sign * kappa  # sign +1: compression (u* ~ (1, 1, -2) with u_a most negative)
     for c_h in (0.0, 3.0):
-        p = _params("hardening", c_h=c_h, gamma0=0.0)
-        terms = Terms(model="hardening", **REDUCED)
+        extra = {"c_h": c_h, **({"kappa": kappa} if model != "hardening" else {})}
+        p = _params(model, gamma0=0.0, **extra)
+        terms = Terms(model=model, **REDUCED)
         for x_want in rng.uniform(0.05, 1.5, 8):
             Delta = rng.uniform(1e-3, 4e-3)
             f = np.sqrt(p.eta1 / p.gamma1)
             u_c = (1 - p.alpha) * Delta / (p.lambda_ * f * 2e-3)
-            n = np.array([1.0, 1.0, -2.0]) / np.sqrt(6.0)  # unit deviator, compression
+            n = sign * np.array([1.0, 1.0, -2.0]) / np.sqrt(6.0)  # unit deviator
             u = jnp.asarray(-Delta / 3 + x_want * u_c * n)
             assert float(steady_shear_ratio(u, p)) == pytest.approx(x_want, rel=1e-9)
             v = jnp.asarray(1e-5 * n)  # v_ll = 0, v_s = 1e-5
             T_g = float(models.transport.Tg_stationary(v, p))
             du = rates.elastic_strain_rate(u, v, 1500.0, T_g, p, terms)
             dus = float(jnp.dot(du, n))  # d u_s/dt along u*
-            want = float((1 - p.alpha) * 1e-5 * (1 - x_want) / (1 + c_h * x_want))
-            assert dus == pytest.approx(want, rel=1e-9, abs=1e-9 * 1e-5)
+            xg = g * x_want
+            want = float((1 - p.alpha) * 1e-5 * (1 - xg) / (1 + c_h * xg))
+            # s is regularised at u_s^2 + (1e-4 Delta)^2 (lode.py): ~1e-8 off -1 or +1 here
+            rel = 1e-9 if kappa == 0 else 1e-7
+            assert dus == pytest.approx(want, rel=rel, abs=rel * 1e-5)
 
 
 def test_hardening_keeps_the_critical_state_reached_later():

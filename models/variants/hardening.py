@@ -31,12 +31,11 @@ from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, strain_rate, stres
 from .critical import PARAMS as CRITICAL_PARAMS
 from .friction import pressure_scale, scaled_relaxation
 
-PARAMS = (
-    *CRITICAL_PARAMS,
-    ParamSpec("c_h", "-", 0.0, float("inf"), 3.0,
-              "slowing of the shear relaxation near steady state, 1/tau ~ (1 + c_h)/(1 + c_h "
-              "u_s/u_c) (variant 'hardening'; 0 is 'critical')", lower_open=False),
-)
+C_H = ParamSpec("c_h", "-", 0.0, float("inf"), 3.0,
+                "slowing of the shear relaxation near steady state, 1/tau ~ (1 + c_h)/(1 + c_h "
+                "u_s/u_c) (variants 'hardening', 'lode_hardening'; 0 is 'critical')",
+                lower_open=False)
+PARAMS = (*CRITICAL_PARAMS, C_H)
 _US_FLOOR = 1e-12  # keeps d u_s/d u finite at isotropic states (u_s ~ 1e-4 in shear)
 
 
@@ -49,9 +48,14 @@ def steady_shear_ratio(u: Array, p: Params) -> Array:
     return u_s / u_c
 
 
-def relaxation(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params) -> tuple[Array, Array]:
+def slowing(x: ArrayLike, p: Params) -> Array:
+    """`(1 + c_h)/(1 + c_h x)`: the factor on `1/tau` at `x = u_s/u_c`."""
     c_h = p.extra["c_h"]
-    return scaled_relaxation(u, T_g, p, (1.0 + c_h) / (1.0 + c_h * steady_shear_ratio(u, p)))
+    return (1.0 + c_h) / (1.0 + c_h * x)
+
+
+def relaxation(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params) -> tuple[Array, Array]:
+    return scaled_relaxation(u, T_g, p, slowing(steady_shear_ratio(u, p), p))
 
 
 VARIANT = Variant(

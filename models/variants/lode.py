@@ -27,12 +27,10 @@ from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, strain_rate, stres
 from .critical import PARAMS as CRITICAL_PARAMS
 from .friction import scaled_relaxation
 
-PARAMS = (
-    *CRITICAL_PARAMS,
-    ParamSpec("kappa", "-", 0.0, 1.0, 0.15,
-              "Lode-angle weakening of extension, 1/tau ~ 1 + kappa s (variant 'lode')",
-              lower_open=False, upper_open=True, coordinate="logit"),
-)
+KAPPA = ParamSpec("kappa", "-", 0.0, 1.0, 0.15,
+                  "Lode-angle weakening of extension, 1/tau ~ 1 + kappa s (variants 'lode', "
+                  "'lode_hardening')", lower_open=False, upper_open=True, coordinate="logit")
+PARAMS = (*CRITICAL_PARAMS, KAPPA)
 _REG = 1e-4  # s's regularisation, relative to Delta
 
 

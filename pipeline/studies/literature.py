@@ -53,6 +53,8 @@ UNDRAINED_COMPRESSION = tuple(f"TMU{i}" for i in range(1, 7))
 UNDRAINED_EXTENSION = tuple(f"TMU{i}" for i in range(7, 13))
 OEDOMETER_ALL = tuple(f"OE{i}" for i in range(1, 13))
 OEDOMETER_FIT = ("OE1", "OE3", "OE5", "OE7", "OE9", "OE11")
+# compression and extension at 100, 300 kPa and loose / dense, one of each pair fitted
+UNDRAINED_BOTH_FIT = ("TMU1", "TMU3", "TMU5", "TMU8", "TMU10", "TMU12")
 JOINT_FIT = ("TMD2", "TMD7", "TMD12", "TMD17", "TMD22", *UNDRAINED_COMPRESSION, "OE3", "OE7",
              "OE11")
 
@@ -62,6 +64,11 @@ SETS = {
                 DRAINED_FIT, tuple(t for t in DRAINED_ALL if t not in DRAINED_FIT)),
     "undrained": ("undrained triaxial compression TMU1-6 fitted, extension TMU7-12 held out",
                   UNDRAINED_COMPRESSION, UNDRAINED_EXTENSION),
+    "undrained-both": ("undrained triaxial, compression TMU1, 3, 5 and extension TMU8, 10, "
+                       "12 fitted, the other six held out",
+                       UNDRAINED_BOTH_FIT, tuple(t for t in (*UNDRAINED_COMPRESSION,
+                                                             *UNDRAINED_EXTENSION)
+                                                 if t not in UNDRAINED_BOTH_FIT)),
     "oedometer": ("oedometer tests with an unload-reload loop, every other density fitted",
                   OEDOMETER_FIT, tuple(t for t in OEDOMETER_ALL if t not in OEDOMETER_FIT)),
     "joint": ("drained (~100 kPa, 5 densities) + undrained compression + 3 oedometer tests",
@@ -69,6 +76,7 @@ SETS = {
                                if t not in JOINT_FIT)),
 }
 JOBS = {f"kfs-{s}-{m}": (s, m) for s in SETS for m in FREE}
+SHEAR_SETS = ("drained", "undrained", "undrained-both")  # median curves checked at their peak
 
 
 def job_toml(name: str) -> str:
@@ -378,11 +386,11 @@ def by_test(dest: Path) -> pd.DataFrame:
     return wide.sort_values(["set", "role", "test"], key=key).reset_index(drop=True)
 
 
-def median_checks(dest: Path) -> pd.DataFrame:
-    """Per job in `dest` and test: the posterior-median curve's end volumetric strain
-    against the measured one (drained: is the sign right, contraction against dilation?)
-    and its peak `|q|` relative to the measured peak, with the axial strain where each
-    peaks (drained and undrained: how soon the model's hardening ends)."""
+def median_checks(dest: Path, names: list[str] | None = None) -> pd.DataFrame:
+    """Per job in `dest` (of `names`, default all) and test: the posterior-median curve's
+    end volumetric strain against the measured one (drained: is the sign right,
+    contraction against dilation?) and its peak `|q|` relative to the measured peak, with
+    the axial strain where each peaks (how soon the model's hardening ends)."""
     import jax
 
     from pipeline.calibration.job import load_job
@@ -391,7 +399,7 @@ def median_checks(dest: Path) -> pd.DataFrame:
     rows = []
     for name, (set_name, model) in JOBS.items():
         f = dest / name / "params_fitted.json"
-        if set_name not in ("drained", "undrained") or not f.is_file():
+        if set_name not in SHEAR_SETS or (names and name not in names) or not f.is_file():
             continue
         # one compiled program per test and job: kept, they exhausted the process's memory
         # maps after a calibration ("LLVM compilation error: Cannot allocate memory")
@@ -585,7 +593,12 @@ def run(out: str | Path | None = None, only: list[str] | None = None, reuse: boo
     atomic_write(dest / "jobs.csv", lambda t: table.to_csv(t, index=False))
     atomic_write(dest / "comparison.csv", lambda t: cmp.to_csv(t, index=False))
     atomic_write(dest / "index.html", lambda t: t.write_text(index_html(table, cmp)))
-    checks = median_checks(dest)
+    checks = median_checks(dest, names)
+    if merge and (dest / "median_checks.csv").is_file():  # the other jobs' rows, as they were
+        old = pd.read_csv(dest / "median_checks.csv")
+        checks = pd.concat([old[~old.job.isin(names)], checks], ignore_index=True)
+        checks = checks.sort_values("job", key=lambda s: s.map(
+            {j: i for i, j in enumerate(JOBS)}), kind="stable").reset_index(drop=True)
     atomic_write(dest / "median_checks.csv", lambda t: checks.to_csv(t, index=False,
                                                                      float_format="%.4g"))
     tests = by_test(dest)
