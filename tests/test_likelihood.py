@@ -267,3 +267,22 @@ def test_a_prior_centre_outside_a_log_coordinate_is_named_in_one_line(tmp_path):
     with pytest.raises(UserError, match=r"prior centre of alpha1 = -2 must be > 0 \(it is "
                                         r"sampled as log alpha1\) with model 'critical'"):
         build_problem(load_job(tmp_path / "job.toml", output=tmp_path / "out"))
+
+
+def test_every_sampling_coordinate_is_named_in_the_report():
+    """Each free parameter of every registered model has its sampled quantity in words
+    (`params_fitted.json`'s `sampled_as`); `kappa`'s logit once had none and the report of
+    a `lode_hardening` run stopped with a KeyError after its sampling."""
+    from models.families import is_hypoplastic
+    from models.likelihood import coordinate
+    from pipeline.calibration.jobinit import FREE
+    from pipeline.calibration.report import sampled_as
+
+    seen = set()
+    for model, free in FREE.items():
+        free = free if is_hypoplastic(model) else [*free, "rho_cp", "rho_lp", "n_B"]
+        for n in free:
+            c = coordinate(n, free, model)
+            seen.add(c)
+            assert n in sampled_as(n, c) or c == "logit1m", (model, n, c)
+    assert {"log", "logit", "identity"} <= seen

@@ -90,6 +90,18 @@ def _sha(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def sampled_as(name: str, coordinate: str) -> str:
+    """The sampled quantity of `name` in words, for its `coordinate`
+    (`models.likelihood.coordinate`)."""
+    ref = coordinate.partition(":")[2]
+    return {"log": f"log {name}", "logit": f"logit {name}", "logit1m": "logit(1-alpha)",
+            "identity": name, "K": "log K, K = B0 (1-alpha)^(5/2)",
+            f"ratio:{ref}": f"log({name}/{ref})", f"fraction:{ref}": f"logit({name}/{ref})",
+            f"excess:{ref}": f"log({name}/{ref} - 1)",
+            "above:rho0": f"log({name} - max rho0 of the tests)",
+            "below:rho0": f"log(min rho0 of the tests - {name})"}[coordinate]
+
+
 def summarize(prob, dt, sampling_s: float) -> tuple:
     import arviz as az
 
@@ -120,15 +132,8 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
         lo, hi = summ.loc[n, "hdi94_lb"], summ.loc[n, "hdi94_ub"]
         width_ratio = float(np.std(z) / prob.spec.priors[n].scale)
         c = coordinate(n, prob.spec.free, prob.spec.model)
-        ref = c.partition(":")[2]
         fitted["parameters"][n] = {
-            "sampled_as": {"log": f"log {n}", "logit1m": "logit(1-alpha)", "identity": n,
-                           "K": "log K, K = B0 (1-alpha)^(5/2)",
-                           f"ratio:{ref}": f"log({n}/{ref})",
-                           f"fraction:{ref}": f"logit({n}/{ref})",
-                           f"excess:{ref}": f"log({n}/{ref} - 1)",
-                           "above:rho0": f"log({n} - max rho0 of the tests)",
-                           "below:rho0": f"log(min rho0 of the tests - {n})"}[c],
+            "sampled_as": sampled_as(n, c),
             "median": float(np.median(x)), "mean": float(np.mean(x)), "sd": float(np.std(x)),
             "hdi94": [float(lo), float(hi)], "unit": REGISTRY[n].unit,
             "posterior_to_prior_width": width_ratio,
