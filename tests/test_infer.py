@@ -1,8 +1,9 @@
 """A tiny end-to-end calibration: MAP + NUTS + ArviZ outputs, failure handling.
 
-Two free parameters, one curve, 2 chains x 300 + 600: long enough for the verdict to pass
-(ESS >= 400) and the truth to be recovered; the verdict's failure path is tested on its
-own, and the resume path by interrupting a run after its warmup checkpoint.
+Two free parameters, one curve, 2 chains x 300 + 1000: long enough for the verdict to pass
+(ESS >= 400, r-hat <= 1.01: with 600 draws one seed gave r-hat 1.012 at ESS 1000; seeds
+1, 2, 3 pass with 1000) and the truth to be recovered; the verdict's failure path is
+tested on its own, and the resume path by interrupting a run after its warmup checkpoint.
 """
 
 import json
@@ -40,7 +41,7 @@ alpha = 0.75
 [sampler]
 chains = 2
 warmup = 300
-samples = 600
+samples = 1000
 seed = 1
 map_steps = 50
 map_starts = 16
@@ -100,8 +101,8 @@ def test_outputs_are_complete_and_round_trip(tiny_run):
     for group in ("posterior", "sample_stats", "log_likelihood", "observed_data",
                   "posterior_predictive"):
         assert group in dt.children, group
-    assert dt.posterior["lambda"].shape == (2, 600)
-    assert dt.log_likelihood["q_0"].shape == (2, 600, 11)
+    assert dt.posterior["lambda"].shape == (2, 1000)
+    assert dt.log_likelihood["q_0"].shape == (2, 1000, 11)
     summ = pd.read_csv(out / "summary.csv", index_col=0)
     assert list(summ.index) == ["lambda", "lambda1"]
     for col in ("mean", "sd", "r_hat", "ess_bulk", "ess_tail", "hdi94_lb", "hdi94_ub"):

@@ -142,7 +142,13 @@ def scene_of_test(job: Job, t, base, spec):
 class Objective:
     """The potential of a problem as a function of one vector (latent names in sorted
     order), with its gradient; one compiled `value_and_grad` serves Adam, the Newton
-    polish, the Hessian, the starting points and NUTS (`traced`)."""
+    polish, the Hessian and the starting points.
+
+    NUTS does not call back into it: a `pure_callback` into this program from the
+    sampler's parallel chains deadlocked (bundled job, at the start of the warmup: both
+    of XLA's CPU pool threads inside callbacks, each callback's execution waiting for a
+    free pool thread). The sampler differentiates the potential itself (README,
+    "Calibration")."""
 
     def __init__(self, potential, keys: list[str]):
         import jax
@@ -187,36 +193,6 @@ class Objective:
                 self.edges.append(self.keys[i])
                 H[:, i] = (gp - g0) / h if up else (g0 - gm) / h
         return 0.5 * (H + H.T)
-
-    def traced(self):
-        """The potential as a JAX function of one latent vector (`keys` order) whose value
-        and gradient are this object's compiled program, called back from the host.
-
-        NUTS differentiates its `potential_fn` inside its own compiled sampler: inlined
-        there, the potential's gradient was compiled again for the warmup and once more
-        for the draws (bundled job, empty cache: 286 s against 197 s called back; README,
-        "Calibration"). Called back, the sampler's program holds only the tree building.
-        The chains of `chain_method="parallel"` call back from their own threads and run
-        concurrently.
-        """
-        import jax
-        import jax.numpy as jnp
-
-        def host(x):
-            v, g = self(np.asarray(x, np.float64))
-            return np.float64(v), g
-
-        def value_and_grad(x):
-            shapes = (jax.ShapeDtypeStruct((), jnp.float64),
-                      jax.ShapeDtypeStruct(x.shape, jnp.float64))
-            return jax.pure_callback(host, shapes, x, vmap_method="sequential")
-
-        @jax.custom_vjp
-        def potential(x):
-            return value_and_grad(x)[0]
-
-        potential.defvjp(value_and_grad, lambda g, ct: (ct * g,))
-        return potential
 
 
 def latent_keys(prob: Problem) -> list[str]:
@@ -497,7 +473,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
     key = jax.random.PRNGKey(job.seed)
     k_map, k_mcmc, k_pp = jax.random.split(key, 3)
     potential = make_potential(prob.spec, prob.base, prob.groups, prob.obs)
-    obj = Objective(potential, latent_keys(prob))  # one compiled gradient for MAP and NUTS
+    obj = Objective(potential, latent_keys(prob))
     map_steps = int(job.setting("map_steps"))
     if ckpt is None:
         if progress:
@@ -529,8 +505,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
     # which otherwise forced small steps and trees of depth 8 in the early warmup
     keys, x_map, L = _laplace(ckpt)  # latent names sorted, as `obj.keys`
     to_latent = _whitening(keys, x_map, L)
-    traced = obj.traced()
-    kernel = NUTS(potential_fn=lambda w: traced(jnp.asarray(x_map) + w @ jnp.asarray(L).T),
+    kernel = NUTS(potential_fn=lambda w: potential(to_latent(w)),
                   dense_mass=True,
                   target_accept_prob=float(job.setting("target_accept")),
                   max_tree_depth=int(job.setting("max_tree_depth")))
