@@ -47,6 +47,9 @@ DRAINED_FIT = ("TMD2", "TMD4", "TMD7", "TMD9", "TMD12", "TMD14", "TMD17", "TMD19
                "TMD24")
 DRAINED_ALL = tuple(f"TMD{i}" for i in range(1, 26))
 SAMPLER = {"chains": 2, "warmup": 300, "samples": 300, "seed": 0}
+# jobs run longer, so that the best variant of a set can pass (r-hat 1.013, bulk ESS 226
+# at 300 + 300)
+LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 600}}
 POINTS = 31
 
 UNDRAINED_COMPRESSION = tuple(f"TMU{i}" for i in range(1, 7))
@@ -95,7 +98,7 @@ def job_toml(name: str) -> str:
              for t in (*fit, *held)]
     tpl = JobTemplate(name=name, model=model, output=f"runs/{name}", points=POINTS,
                       description=f"{desc}; model {model}", fixed=fixed, prior_loc=loc,
-                      sampler=SAMPLER,
+                      sampler={**SAMPLER, **LONGER.get(name, {})},
                       header="written by pipeline.studies.literature.write_jobs; regenerate, "
                       "do not edit")
     return job_text(tpl, tests)
