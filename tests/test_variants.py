@@ -141,16 +141,18 @@ def test_critical_state_in_volume_peak_and_softening():
     assert flat.max() < 1.02 * flat[-1]
 
 
-def test_lode_extension_weaker_than_compression():
-    """Steady stress ratio in extension / compression ~ (1-kappa)/(1+kappa); `critical`
-    (kappa absent) gives nearly equal ratios."""
+@pytest.mark.parametrize(("model", "base_model"), [("lode", "critical"),
+                                                   ("lode_hardening", "hardening")])
+def test_lode_extension_weaker_than_compression(model, base_model):
+    """Steady stress ratio in extension / compression ~ (1-kappa)/(1+kappa); without the
+    Lode factor (`critical`, `hardening`) the ratios are nearly equal."""
     def ratio(model, direction, **extra):
         r = _drained(model, 100.0, 0.8, direction, **extra)
         return abs(float(r.q[-1] / r.p[-1]))
 
     kappa = 0.2
-    ext = ratio("lode", "extension", kappa=kappa) / ratio("lode", "compression", kappa=kappa)
-    base = ratio("critical", "extension") / ratio("critical", "compression")
+    ext = ratio(model, "extension", kappa=kappa) / ratio(model, "compression", kappa=kappa)
+    base = ratio(base_model, "extension") / ratio(base_model, "compression")
     assert ext < 0.9 * base
     assert ext / base == pytest.approx((1 - kappa) / (1 + kappa), rel=0.25)
 
