@@ -41,8 +41,14 @@ def lode_measure(u: Array) -> Array:
     return 3.0 * 6.0**0.5 * jnp.prod(dev) / (us2 * jnp.sqrt(us2))
 
 
+def lode_factor(u: Array, p: Params) -> Array:
+    """`g = 1 + kappa s`: the factor on `1/tau`, `1 - kappa` in compression, `1 + kappa`
+    in extension."""
+    return 1.0 + p.extra["kappa"] * lode_measure(u)
+
+
 def relaxation(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params) -> tuple[Array, Array]:
-    return scaled_relaxation(u, T_g, p, 1.0 + p.extra["kappa"] * lode_measure(u))
+    return scaled_relaxation(u, T_g, p, lode_factor(u, p))
 
 
 VARIANT = Variant(

@@ -30,13 +30,13 @@ from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, strain_rate, stres
 from .critical import PARAMS as CRITICAL_PARAMS
 from .friction import scaled_relaxation
 from .hardening import C_H, slowing, steady_shear_ratio
-from .lode import KAPPA, lode_measure
+from .lode import KAPPA, lode_factor
 
 PARAMS = (*CRITICAL_PARAMS, KAPPA, C_H)
 
 
 def relaxation(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params) -> tuple[Array, Array]:
-    g = 1.0 + p.extra["kappa"] * lode_measure(u)
+    g = lode_factor(u, p)
     return scaled_relaxation(u, T_g, p, g * slowing(g * steady_shear_ratio(u, p), p))
 
 

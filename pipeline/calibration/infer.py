@@ -503,8 +503,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
     # the posterior is then near a standard normal, and NumPyro's mass-matrix regularisation
     # (shrinkage towards 1e-3 I) no longer swamps tightly constrained, correlated directions,
     # which otherwise forced small steps and trees of depth 8 in the early warmup
-    keys, x_map, L = _laplace(ckpt)  # latent names sorted, as `obj.keys`
-    to_latent = _whitening(keys, x_map, L)
+    to_latent = _whitening(*_laplace(ckpt))
     kernel = NUTS(potential_fn=lambda w: potential(to_latent(w)),
                   dense_mass=True,
                   target_accept_prob=float(job.setting("target_accept")),

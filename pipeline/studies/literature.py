@@ -539,6 +539,16 @@ def index_html(rows: pd.DataFrame, cmp: pd.DataFrame) -> str:
             "</body></html>")
 
 
+def _kept_rows(path: Path, new: pd.DataFrame, names: list[str]) -> pd.DataFrame:
+    """`new` beside the rows of the table at `path` whose jobs were not run now (not in
+    `names`), as they were; in `JOBS` order."""
+    old = pd.read_csv(path)
+    rows = pd.concat([old[~old.job.isin(names)], new], ignore_index=True)
+    order = {j: i for i, j in enumerate(JOBS)}
+    return rows.sort_values("job", key=lambda s: s.map(order), kind="stable").reset_index(
+        drop=True)
+
+
 def run(out: str | Path | None = None, only: list[str] | None = None, reuse: bool = False,
         quick: bool = False, merge: bool = False, kfold: bool = False) -> int:
     """Run the bundled KFS jobs (or reuse complete runs) and write `reports/kfs/`;
@@ -585,11 +595,7 @@ def run(out: str | Path | None = None, only: list[str] | None = None, reuse: boo
                             for r in rows if "elpd_loo" in r])
     old_cmp = pd.DataFrame()
     if merge and (dest / "jobs.csv").is_file():
-        old = pd.read_csv(dest / "jobs.csv")
-        old = old[~old.job.isin(table.job)]
-        table = pd.concat([old, table], ignore_index=True)
-        table["order"] = table.job.map({j: i for i, j in enumerate(JOBS)})
-        table = table.sort_values("order").drop(columns="order").reset_index(drop=True)
+        table = _kept_rows(dest / "jobs.csv", table, list(table.job))
         if (dest / "comparison.csv").is_file():
             old_cmp = pd.read_csv(dest / "comparison.csv")
     cmp = merge_comparison(old_cmp, new_cmp, dest)
@@ -597,11 +603,8 @@ def run(out: str | Path | None = None, only: list[str] | None = None, reuse: boo
     atomic_write(dest / "comparison.csv", lambda t: cmp.to_csv(t, index=False))
     atomic_write(dest / "index.html", lambda t: t.write_text(index_html(table, cmp)))
     checks = median_checks(dest, names)
-    if merge and (dest / "median_checks.csv").is_file():  # the other jobs' rows, as they were
-        old = pd.read_csv(dest / "median_checks.csv")
-        checks = pd.concat([old[~old.job.isin(names)], checks], ignore_index=True)
-        checks = checks.sort_values("job", key=lambda s: s.map(
-            {j: i for i, j in enumerate(JOBS)}), kind="stable").reset_index(drop=True)
+    if merge and (dest / "median_checks.csv").is_file():
+        checks = _kept_rows(dest / "median_checks.csv", checks, names)
     atomic_write(dest / "median_checks.csv", lambda t: checks.to_csv(t, index=False,
                                                                      float_format="%.4g"))
     tests = by_test(dest)
