@@ -12,7 +12,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from pipeline.io import UserError
+# nothing here imports JAX (pipeline.io does, through models): `main` first lets XLA see
+# every core (`_expose_cores`), which it can only do before JAX starts
+from pipeline import compilation_cache
 
 
 def _solver_args(ap: argparse.ArgumentParser) -> None:
@@ -41,6 +43,8 @@ def _solver(args, scene):
             cfg = cfg.with_rtol(args.rtol)
         models.integrate.check_solver(scene, cfg)
     except ValueError as exc:
+        from pipeline.io import UserError
+
         raise UserError(f"--solver: {exc}") from None
     return cfg
 
@@ -49,7 +53,7 @@ def cmd_simulate(args) -> int:
     import jax
 
     import models
-    from pipeline.io import load_params, load_scene, result_frame, write_csv
+    from pipeline.io import UserError, load_params, load_scene, result_frame, write_csv
 
     params, cap = load_params(args.params, model=args.model)
     scene = load_scene(args.scene, params, model=args.model, cap=cap)
@@ -297,33 +301,11 @@ def _expose_cores() -> None:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={cpu_cores()}"
 
 
-def cache_dir() -> str | None:
-    """The folder of JAX's persistent compilation cache for `gsh`: `$GSH_CACHE_DIR`, else
-    `$XDG_CACHE_HOME/gsh/jax`, else `~/.cache/gsh/jax`; None when `GSH_CACHE_DIR` is set
-    empty (cache off)."""
-    import os
-
-    if "GSH_CACHE_DIR" in os.environ:
-        return os.environ["GSH_CACHE_DIR"] or None
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "gsh", "jax")
-
-
-def _compilation_cache() -> None:
-    """Turn on JAX's persistent compilation cache, so that a second run of the same job or
-    scene loads its compiled programs instead of compiling them again."""
-    folder = cache_dir()
-    if folder is None:
-        return
-    import jax
-
-    jax.config.update("jax_compilation_cache_dir", folder)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
-
 def main(argv: list[str] | None = None) -> int:
     _expose_cores()
-    _compilation_cache()
+    compilation_cache()
+    from pipeline.io import UserError
+
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

@@ -1,6 +1,7 @@
 """`gsh simulate`: the file contract of DESIGN.md section 7 and every error path."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -111,7 +112,7 @@ def test_bundled_example_scenes_load():
 
 
 def test_compilation_cache_folder(monkeypatch, tmp_path):
-    from pipeline.cli import cache_dir
+    from pipeline import cache_dir
 
     monkeypatch.setenv("GSH_CACHE_DIR", str(tmp_path / "c"))
     assert cache_dir() == str(tmp_path / "c")
@@ -120,3 +121,18 @@ def test_compilation_cache_folder(monkeypatch, tmp_path):
     monkeypatch.delenv("GSH_CACHE_DIR")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert cache_dir() == str(tmp_path / "xdg" / "gsh" / "jax")
+
+
+def test_cli_lets_xla_see_every_core():
+    """Importing the CLI must not start JAX: `main` sets XLA's host device count first, so
+    that a job's chains run one per core (NUTS `pmap`), not vectorised on one device."""
+    code = ("import os, sys; os.environ.pop('XLA_FLAGS', None)\n"
+            "from pipeline import cli, cpu_cores\n"
+            "assert 'jax' not in sys.modules\n"
+            "cli._expose_cores()\n"
+            "import jax\n"
+            "print(jax.local_device_count(), cpu_cores())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, check=True)
+    devices, cores = map(int, out.stdout.split())
+    assert devices == cores

@@ -51,41 +51,53 @@ chunk = 200
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    """The tiny job, interrupted after its first chunk of draws and then rerun: the rerun
-    must resume from the checkpoint (no new MAP search, no new warmup)."""
-    from numpyro.infer import MCMC
-
+    """The tiny job, interrupted in its warmup, rerun and interrupted after its first chunk
+    of draws, then rerun to the end: each rerun must resume from the checkpoint (no new MAP
+    search, no new initialisation of the sampler, the warmup where it stopped)."""
     import pipeline.calibration.infer as infer
     from pipeline.calibration.job import load_job
+    from pipeline.calibration.nuts import Sampler
 
     tmp = tmp_path_factory.mktemp("infer")
     shutil.copy(BUNDLED / "drained_200kpa.csv", tmp)
     (tmp / "job.toml").write_text(JOB.format(out=tmp / "out"))
     job = load_job(tmp / "job.toml")
-    calls = {"run": 0}
-    real_run = MCMC.run
-
-    def run_then_interrupt(self, *args, **kwargs):
-        calls["run"] += 1
-        if calls["run"] == 3:  # NumPyro's warmup is call 1, the first chunk of draws call 2
-            raise KeyboardInterrupt
-        return real_run(self, *args, **kwargs)
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(MCMC, "run", run_then_interrupt)
-        with pytest.raises(KeyboardInterrupt):
-            infer.run_job(job, progress=False)
+    real_run = Sampler.run
     partial = tmp / "out.partial"
-    ckpt = pickle.loads((partial / "checkpoint.pkl").read_bytes())
-    assert ckpt["drawn"] == 200 and ckpt["state"] is not None
+
+    def interrupted(at: int, check=None):
+        """Run the job until the sampler's call number `at` (steps per call recorded)."""
+        steps = []
+
+        def run(self, state, args, n):
+            steps.append(n)
+            if len(steps) == at:
+                raise KeyboardInterrupt
+            return real_run(self, state, args, n)
+
+        def no_second(*args, **kwargs):
+            raise AssertionError("a resumed run must not search the MAP point or "
+                                 "initialise the sampler again")
+
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(Sampler, "run", run)
+            if check:
+                mp.setattr(infer, "find_map", no_second)
+                mp.setattr(Sampler, "init", no_second)
+            with pytest.raises(KeyboardInterrupt):
+                infer.run_job(job, progress=False)
+        return steps, pickle.loads((partial / "checkpoint.pkl").read_bytes())
+
+    # warmup 300 in chunks of 200: interrupted in its second chunk
+    steps, ckpt = interrupted(2)
+    assert steps == [200, 100] and ckpt["warmed"] == 200 and ckpt["drawn"] == 0
+    # resumed: the rest of the warmup, then interrupted in the second chunk of draws
+    steps, ckpt = interrupted(3, check=True)
+    assert steps == [100, 200, 200] and ckpt["warmed"] == 300 and ckpt["drawn"] == 200
     assert not (tmp / "out").exists()
-
-    def no_second_search(*args, **kwargs):
-        raise AssertionError("a resumed run must not search the MAP point again")
-
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(infer, "find_map", no_second_search)
-        mp.setattr(MCMC, "warmup", no_second_search)
+        mp.setattr(infer, "find_map", lambda *a, **k: pytest.fail("MAP searched again"))
+        mp.setattr(Sampler, "init", lambda *a, **k: pytest.fail("sampler initialised again"))
         out = infer.run_job(job, progress=False)
     return job, out
 

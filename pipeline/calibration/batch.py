@@ -99,7 +99,11 @@ def run_one(job: Job) -> dict:
         row["state"] = "skipped (complete)"
     else:
         try:
+            from pipeline import compilation_cache
             from pipeline.calibration.infer import run_job
+
+            # a worker is a fresh process: without this it compiles every program cold
+            compilation_cache()
 
             run_job(job, progress=False)
             row["state"] = "done"

@@ -12,6 +12,7 @@ import pickle
 import shutil
 import time
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,7 @@ from pipeline.data.curves import load_curve, resample, strain_path
 from pipeline.io import UserError
 from pipeline.schema import required_columns
 
-CHECKPOINT_VERSION = 2  # a checkpoint of another layout is not resumed
+CHECKPOINT_VERSION = 3  # a checkpoint of another layout is not resumed
 
 
 @dataclass
@@ -381,21 +382,24 @@ def _laplace(ckpt: dict) -> tuple[list[str], np.ndarray, np.ndarray]:
 
 
 def _starting_points(obj: Objective, x_map: np.ndarray, L: np.ndarray, key, chains: int,
-                     tries: int = 20) -> np.ndarray:
+                     tries: int = 20) -> dict:
     """Independent draws of the Laplace approximation (whitened), one per chain, so that
-    r-hat can see disagreement between chains. A draw where the potential or its gradient
-    is not finite (e.g. the solve fails there) is pulled halfway to the MAP point and
-    tried again: a chain started at zero density would never move."""
+    r-hat can see disagreement between chains, with the potential and its gradient (in
+    the whitened coordinates) there. A draw where the potential or its gradient is not
+    finite (e.g. the solve fails there) is pulled halfway to the MAP point and tried again:
+    a chain started at zero density would never move."""
     import jax
 
     w = np.array(jax.random.normal(key, (chains, len(x_map))))
+    pe, grad = np.zeros(chains), np.zeros_like(w)
     for c in range(chains):
         for _ in range(tries):
             v, g = obj(x_map + L @ w[c])
             if np.isfinite(v) and np.all(np.isfinite(g)):
                 break
             w[c] *= 0.5
-    return w
+        pe[c], grad[c] = v, L.T @ g
+    return {"w": w, "potential": pe, "grad": grad}
 
 
 def _whitening(keys: list[str], x_map: np.ndarray, L: np.ndarray):
@@ -436,6 +440,40 @@ def _near_chains(prob: Problem, to_latent, w: np.ndarray, seed: int, n: int = 64
             "ill-conditioned posterior: too many free parameters for these tests?)")
 
 
+@lru_cache(maxsize=8)
+def _potential_gen(spec, idx: tuple[tuple[int, ...], ...], names: tuple[str, ...]):
+    """The sampler's potential of a whitened position, built from its arguments (the
+    problem's parameters, scenes, observations and whitening): one function per problem
+    structure, so that the sampler's compiled programs are shared."""
+    from models.likelihood import make_potential
+
+    def gen(base, scenes, obs, x_map, L):
+        potential = make_potential(spec, base, list(zip(scenes, idx, strict=True)), obs)
+        to_latent = _whitening(names, x_map, L)
+        return lambda w: potential(to_latent(w))
+
+    return gen
+
+
+def _checkpoint(ckpt: dict, path: Path, state, t0: float) -> float:
+    """Store the sampler's state and the time spent; returns the new start time."""
+    import jax
+
+    ckpt["state"] = jax.device_get(state)
+    ckpt["elapsed"] += time.perf_counter() - t0
+    path.write_bytes(pickle.dumps(ckpt))
+    return time.perf_counter()
+
+
+def _progress_line(phase: str, done: int, total: int, state, d, seconds: float) -> str:
+    """One line per call of the sampler: how far, its time (compilation included on the
+    first call), step size (per chain), tree size, divergences."""
+    step = np.asarray(state.adapt_state.step_size).ravel()
+    return (f"  {phase} {done}/{total} ({seconds:.1f} s): step size "
+            f"{' '.join(f'{s:.3g}' for s in step)}, {d.num_steps.mean():.1f} leapfrog steps "
+            f"per transition, {int(d.diverging.sum())} divergent")
+
+
 def _job_hash(job: Job) -> str:
     """The job file, its data and the settings changed in memory (`--quick`, benchmarks):
     a checkpoint of another setting is not resumed, nor one whose latent coordinates a
@@ -454,9 +492,9 @@ def run_job(job: Job, progress: bool = True) -> Path:
     """Run a calibration job; returns its output folder."""
     import jax
     import jax.numpy as jnp
-    from numpyro.infer import MCMC, NUTS
 
     from models.likelihood import make_potential
+    from pipeline.calibration.nuts import sampler_for
 
     prob = build_problem(job)
     out = Path(job.output)
@@ -498,57 +536,59 @@ def run_job(job: Job, progress: bool = True) -> Path:
                 "init": dict(zip(obj.keys, x_map, strict=True)), "map_potential": map_pot,
                 "laplace_cov": cov, "state": None, "samples": [], "extra": [], "drawn": 0,
                 "elapsed": 0.0}
-        ckpt["init_w"] = _starting_points(obj, *_laplace(ckpt)[1:], k_map, job.chains)
+        ckpt["start"] = _starting_points(obj, *_laplace(ckpt)[1:], k_map, job.chains)
     # NUTS runs in whitened coordinates w, x = x_map + L w with L L^T the Laplace covariance:
     # the posterior is then near a standard normal, and NumPyro's mass-matrix regularisation
     # (shrinkage towards 1e-3 I) no longer swamps tightly constrained, correlated directions,
     # which otherwise forced small steps and trees of depth 8 in the early warmup
-    to_latent = _whitening(*_laplace(ckpt))
-    kernel = NUTS(potential_fn=lambda w: potential(to_latent(w)),
-                  dense_mass=True,
-                  target_accept_prob=float(job.setting("target_accept")),
-                  max_tree_depth=int(job.setting("max_tree_depth")))
-    init = jnp.asarray(ckpt["init_w"])
-    if job.chains == 1:  # NumPyro takes one chain's initial point without the chain axis
-        init = init[0]
+    names, x_map, L = _laplace(ckpt)
+    to_latent = _whitening(names, x_map, L)
+    gen = _potential_gen(prob.spec, tuple(tuple(idx) for _, idx in prob.groups), tuple(names))
+    sampler = sampler_for(gen, job.warmup, job.chains, float(job.setting("target_accept")),
+                          int(job.setting("max_tree_depth")))
+    # the sampler's arguments, not constants of its program: one compilation per shape
+    args = (prob.base, [scene for scene, _ in prob.groups], prob.obs, jnp.asarray(x_map),
+            jnp.asarray(L))
     chunk = int(job.setting("chunk") or max(50, job.samples // 4))
-    fields = ("diverging", "energy", "num_steps")
-    # one MCMC object: its compiled sampler is reused for every chunk
-    # one chain per core where XLA sees several (the CLI arranges it), else vectorised
-    method = "parallel" if 1 < job.chains <= jax.local_device_count() else "vectorized"
-    mcmc = MCMC(kernel, num_warmup=job.warmup, num_samples=chunk, num_chains=job.chains,
-                chain_method=method, progress_bar=progress)
     if ckpt["state"] is None:
+        start = ckpt["start"]
+        state = sampler.init(start["w"], start["potential"], start["grad"], k_mcmc, args)
+        ckpt.update(state=jax.device_get(state), warmed=0, warmup_div=[])
+    else:  # resumed: the kernel is set up by tracing its initialisation
+        sampler.prepare(ckpt["start"]["w"], k_mcmc, args)
+    if progress and ckpt["warmed"] < job.warmup:
+        print(f"[{job.name}] NUTS warmup: {job.chains} chains x {job.warmup} "
+              f"({'one per core' if sampler.parallel else 'vectorised'})", flush=True)
+    while ckpt["warmed"] < job.warmup:
+        steps = min(chunk, job.warmup - ckpt["warmed"])
+        t_run = time.perf_counter()
+        state, d = sampler.run(ckpt["state"], args, steps)
+        ckpt["warmup_div"].append(d.diverging)
+        ckpt["warmed"] += steps
+        t0 = _checkpoint(ckpt, ckpt_path, state, t0)
         if progress:
-            print(f"[{job.name}] NUTS warmup: {job.chains} chains x {job.warmup}", flush=True)
-        mcmc.warmup(k_mcmc, init_params=init, extra_fields=fields, collect_warmup=True)
-        div = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["diverging"])
-        stuck = stuck_warmup(div.reshape(job.chains, -1), float(job.setting("stuck_divergent")))
+            print(_progress_line("warmup", ckpt["warmed"], job.warmup, state, d, t0 - t_run),
+                  flush=True)
+    if ckpt["warmup_div"]:  # checked once, when the warmup ends
+        div, ckpt["warmup_div"] = np.concatenate(ckpt["warmup_div"], axis=1), []
+        stuck = stuck_warmup(div, float(job.setting("stuck_divergent")))
         if stuck:
-            w = np.asarray(mcmc.post_warmup_state.z).reshape(job.chains, -1)
+            w = np.asarray(ckpt["state"].z).reshape(job.chains, -1)
             shutil.rmtree(partial)  # nothing half-written is left behind
             raise UserError(f"{job.path}: NUTS is stuck, no posterior returned: {stuck}; "
                             f"{_near_chains(prob, to_latent, w, job.seed)}")
-        ckpt["state"] = jax.device_get(mcmc.post_warmup_state)
-        ckpt["elapsed"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        ckpt_path.write_bytes(pickle.dumps(ckpt))
     while ckpt["drawn"] < job.samples:
-        if job.samples - ckpt["drawn"] < chunk:
-            mcmc.num_samples = job.samples - ckpt["drawn"]
-        mcmc.post_warmup_state = ckpt["state"]
+        steps = min(chunk, job.samples - ckpt["drawn"])
+        t_run = time.perf_counter()
+        state, d = sampler.run(ckpt["state"], args, steps)
+        ckpt["samples"].append(d.z)
+        ckpt["extra"].append({"diverging": d.diverging, "energy": d.energy,
+                              "num_steps": d.num_steps})
+        ckpt["drawn"] += steps
+        t0 = _checkpoint(ckpt, ckpt_path, state, t0)
         if progress:
-            print(f"[{job.name}] NUTS draws {ckpt['drawn'] + 1}-{ckpt['drawn'] + mcmc.num_samples}"
-                  f" of {job.samples}", flush=True)
-        # init_params only sets the kernel up on a resumed run; the state comes from ckpt
-        mcmc.run(ckpt["state"].rng_key, extra_fields=fields, init_params=init)
-        ckpt["samples"].append(jax.device_get(mcmc.get_samples(group_by_chain=True)))
-        ckpt["extra"].append(jax.device_get(mcmc.get_extra_fields(group_by_chain=True)))
-        ckpt["state"] = jax.device_get(mcmc.last_state)
-        ckpt["drawn"] += mcmc.num_samples
-        ckpt["elapsed"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        ckpt_path.write_bytes(pickle.dumps(ckpt))
+            print(_progress_line("draws", ckpt["drawn"], job.samples, state, d, t0 - t_run),
+                  flush=True)
     sampling_s = ckpt["elapsed"]
     samples = to_latent(np.concatenate(ckpt["samples"], axis=1), np)
     extra = {k: np.concatenate([s[k] for s in ckpt["extra"]], axis=1)
