@@ -105,8 +105,8 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
                  "eps_v": jnp.asarray(truths["eps_v_0"][i])}]
         t0 = time.perf_counter()
         mcmc.run(jax.random.PRNGKey(10_000 + i), data)
+        post = jax.block_until_ready(mcmc.get_samples())  # dispatch is asynchronous
         wall = time.perf_counter() - t0
-        post = mcmc.get_samples()
         div = int(np.sum(np.asarray(mcmc.get_extra_fields()["diverging"])))
         for n in names:
             d = np.asarray(post[n])[None, :L]
