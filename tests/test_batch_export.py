@@ -56,6 +56,8 @@ name = "a"
 file = "bad.toml"
 name = "bad"
 
+# inline; the structure and data of a.toml (another seed), so that a job compiled in one
+# process is served by the persistent cache to the other
 [[jobs]]
 name = "c"
 [jobs.job]
@@ -67,17 +69,17 @@ kind = "drained_triaxial"
 p0_kpa = 200.0
 e0 = 0.8
 [jobs.params]
-free = ["lambda"]
+free = ["lambda", "lambda1"]
 [jobs.params.fixed]
 B0 = 5.0e9
 alpha = 0.75
-lambda1 = 11.0
 [jobs.sampler]
 chains = 1
 warmup = 40
 samples = 40
 map_steps = 10
 map_starts = 4
+chunk = 20
 """
 
 
