@@ -3,7 +3,8 @@
 Two free parameters, one curve, 2 chains x 300 + 1000: long enough for the verdict to pass
 (ESS >= 400, r-hat <= 1.01: with 600 draws one seed gave r-hat 1.012 at ESS 1000; seeds
 1, 2, 3 pass with 1000) and the truth to be recovered; the verdict's failure path is
-tested on its own, and the resume path by interrupting a run after its warmup checkpoint.
+tested on its own, and the resume path by interrupting a run inside its warmup and again
+inside its draws.
 """
 
 import json
@@ -235,3 +236,20 @@ def test_hessian_is_one_sided_at_the_edge_of_a_failing_region():
     assert obj.edges == ["a"]
     obj.hessian(np.array([-1.0, 0.0]))  # away from the edge: central, nothing named
     assert obj.edges == []
+
+
+@pytest.mark.slow
+def test_report_reuses_the_fitted_curves_it_computed_for_the_likelihood(tiny_run):
+    """`metrics.csv` is computed from `build_datatree`'s curves of the fitted tests; the
+    same metrics simulated again per test (`simulate_draws`, another compiled program)
+    must agree: same draws picked, same solver for this one-test job."""
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.predict import metrics_frame, predictive
+
+    job, out = tiny_run
+    post = az.from_netcdf(str(out / "posterior.nc")).posterior
+    again = metrics_frame(predictive(build_problem(job), post, job.tests),
+                          {t.name for t in job.tests})
+    written = pd.read_csv(out / "metrics.csv")
+    for col in ("stress_rmse_kpa", "stress_coverage", "eps_v_rmse", "lpd", "failed_share"):
+        np.testing.assert_allclose(written[col], again[col], rtol=1e-7, err_msg=col)

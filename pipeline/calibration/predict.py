@@ -41,11 +41,14 @@ def _summarise(row: dict, chans, data: dict, means: dict, sig: dict, good: np.nd
     return row
 
 
-def predictive(prob, posterior, tests, draws: int = 200, seed: int = 0) -> list[dict]:
+def predictive(prob, posterior, tests, draws: int = 200, seed: int = 0,
+               curves: dict | None = None) -> list[dict]:
     """Per test of `tests` (fitted or held out): the arrays and metrics described above.
 
     `posterior` is the ArviZ posterior (canonical names and noise scales, chain x draw);
-    `draws` of it are simulated, one compiled vmapped call per test.
+    `draws` of it are simulated, one compiled vmapped call per test, except for the tests
+    in `curves` (test name -> mean per channel and validity mask of every draw, flattened
+    chain by chain: `report.build_datatree`'s), whose curves are taken from there.
     """
     from scipy.special import logsumexp
 
@@ -63,9 +66,15 @@ def predictive(prob, posterior, tests, draws: int = 200, seed: int = 0) -> list[
     out = []
     for t in tests:
         scene, _, r = scene_of_test(prob.job, t, prob.base, prob.spec)
-        res = simulate_draws(prob, scene, vals)
-        ok, valid, values = held_curves(res, prob.spec.yield_edge == "plastic")
-        good = np.asarray(ok)
+        if curves is not None and t.name in curves:
+            # a curve's points are all valid where it is usable, none where it is not
+            values = {c: v[pick] for c, v in curves[t.name][0].items()}
+            valid = curves[t.name][1][pick]
+            good = valid.any(axis=1)
+        else:
+            res = simulate_draws(prob, scene, vals)
+            ok, valid, values = held_curves(res, prob.spec.yield_edge == "plastic")
+            good = np.asarray(ok)
         chans = OBSERVED[t.kind]
         eps_a = r.eps_a.to_numpy()
         row = {"test": t.name, "kind": t.kind, "p0_kpa": t.p0_kpa, "e0": t.e0,

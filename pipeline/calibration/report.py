@@ -22,10 +22,13 @@ def _flat(x: np.ndarray) -> np.ndarray:
 
 
 def build_datatree(prob, samples: dict, extra: dict, key):
-    """ArviZ DataTree with posterior, sample_stats, log_likelihood, observed and predictive.
+    """ArviZ DataTree with posterior, sample_stats, log_likelihood, observed and predictive,
+    and the fitted tests' curves of every draw (by test name: the mean per channel and the
+    validity mask, draws flattened chain by chain, as `predict.predictive` takes them).
 
     `samples` holds the latent coordinates, shape (chain, draw). Curves are recomputed for
-    every draw in one compiled, vmapped pass; predictive draws add the inferred noise.
+    every draw in one compiled, vmapped pass (with the likelihood's solvers); predictive
+    draws add the inferred noise.
     """
     import arviz as az
     import jax
@@ -60,11 +63,14 @@ def build_datatree(prob, samples: dict, extra: dict, key):
     dims, groups_pp, groups_obs, groups_ll = {}, {}, {}, {}
     failed = np.zeros(C * D, int)
     keys = jax.random.split(key, 4 * len(prob.scenes))
+    fitted_curves = {}
     for i, t in enumerate(prob.job.tests):
         g, row = prob.locate(i)
         means, valid = sims[g]
         valid = np.asarray(valid)[:, row]
         failed += ~np.all(valid, axis=1)
+        fitted_curves[t.name] = ({c: np.asarray(means[c])[:, row] for c in OBSERVED[t.kind]},
+                                 valid)
         level = noise_levels(spec, t.kind, prob.data[i])
         for j, c in enumerate(OBSERVED[t.kind]):
             ch = CHANNELS[c]
@@ -81,9 +87,10 @@ def build_datatree(prob, samples: dict, extra: dict, key):
     stats = {"diverging": extra["diverging"], "energy": extra["energy"],
              "n_steps": extra["num_steps"], "failed_solves": shape(failed)}
     coords = {f"point_{i}": prob.data[i]["eps_a"] for i in range(len(prob.scenes))}
-    return az.from_dict({"posterior": posterior, "sample_stats": stats,
-                         "log_likelihood": groups_ll, "posterior_predictive": groups_pp,
-                         "observed_data": groups_obs}, dims=dims, coords=coords)
+    dt = az.from_dict({"posterior": posterior, "sample_stats": stats,
+                       "log_likelihood": groups_ll, "posterior_predictive": groups_pp,
+                       "observed_data": groups_obs}, dims=dims, coords=coords)
+    return dt, fitted_curves
 
 
 def _sha(path: Path) -> str:
@@ -259,9 +266,9 @@ def prediction_figures(preds: list[dict], fitted: set[str]) -> dict[str, str]:
 
 def write_outputs(prob, samples, extra, folder: Path, sampling_s: float, key) -> None:
     """The outputs of a finished run: `posterior.nc`, then its summaries and report."""
-    dt = build_datatree(prob, samples, extra, key)
+    dt, curves = build_datatree(prob, samples, extra, key)
     dt.to_netcdf(str(folder / "posterior.nc"))
-    write_summaries(prob, dt, folder, sampling_s)
+    write_summaries(prob, dt, folder, sampling_s, curves)
 
 
 def redraw(prob, folder: Path) -> None:
@@ -274,9 +281,11 @@ def redraw(prob, folder: Path) -> None:
     write_summaries(prob, dt, folder, sampling_s)
 
 
-def write_summaries(prob, dt, folder: Path, sampling_s: float) -> None:
+def write_summaries(prob, dt, folder: Path, sampling_s: float,
+                    curves: dict | None = None) -> None:
     """`summary.csv`, `params_fitted.json`, `diagnostics.json`, `metrics.csv` and
-    `report.html` of a run's DataTree."""
+    `report.html` of a run's DataTree (`curves`: the fitted tests' curves of every draw,
+    from `build_datatree`, else simulated again)."""
     from pipeline.calibration.predict import metrics_frame, predictive
 
     summ, diag, fitted = summarize(prob, dt, sampling_s)
@@ -284,7 +293,7 @@ def write_summaries(prob, dt, folder: Path, sampling_s: float) -> None:
     atomic_write(folder / "summary.csv", lambda tmp: table.to_csv(tmp, index_label="parameter"))
     write_json(folder / "params_fitted.json", fitted)
     write_json(folder / "diagnostics.json", diag)
-    preds = predictive(prob, dt.posterior, [*prob.job.tests, *prob.job.holdout])
+    preds = predictive(prob, dt.posterior, [*prob.job.tests, *prob.job.holdout], curves=curves)
     fitted_names = {t.name for t in prob.job.tests}
     metrics = metrics_frame(preds, fitted_names)
     atomic_write(folder / "metrics.csv", lambda tmp: metrics.to_csv(tmp, index=False))
