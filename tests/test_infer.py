@@ -66,40 +66,41 @@ def tiny_run(tmp_path_factory):
     real_run = Sampler.run
     partial = tmp / "out.partial"
 
-    def interrupted(at: int, check=None):
-        """Run the job until the sampler's call number `at` (steps per call recorded)."""
+    def run_job(resumed: bool, interrupt_at: int | None = None):
+        """Run the job, interrupted at the sampler's call number `interrupt_at`; a resumed
+        run must not search the MAP point or initialise the sampler again. Returns the
+        transitions asked of each call and the checkpoint (or the output folder)."""
         steps = []
 
         def run(self, state, args, n):
             steps.append(n)
-            if len(steps) == at:
+            if len(steps) == interrupt_at:
                 raise KeyboardInterrupt
             return real_run(self, state, args, n)
 
-        def no_second(*args, **kwargs):
-            raise AssertionError("a resumed run must not search the MAP point or "
-                                 "initialise the sampler again")
+        def again(*args, **kwargs):
+            pytest.fail("a resumed run searched the MAP point or initialised the sampler")
 
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(Sampler, "run", run)
-            if check:
-                mp.setattr(infer, "find_map", no_second)
-                mp.setattr(Sampler, "init", no_second)
+            if resumed:
+                mp.setattr(infer, "find_map", again)
+                mp.setattr(Sampler, "init", again)
+            if interrupt_at is None:
+                return steps, infer.run_job(job, progress=False)
             with pytest.raises(KeyboardInterrupt):
                 infer.run_job(job, progress=False)
         return steps, pickle.loads((partial / "checkpoint.pkl").read_bytes())
 
     # warmup 300 in chunks of 200: interrupted in its second chunk
-    steps, ckpt = interrupted(2)
+    steps, ckpt = run_job(False, interrupt_at=2)
     assert steps == [200, 100] and ckpt["warmed"] == 200 and ckpt["drawn"] == 0
     # resumed: the rest of the warmup, then interrupted in the second chunk of draws
-    steps, ckpt = interrupted(3, check=True)
+    steps, ckpt = run_job(True, interrupt_at=3)
     assert steps == [100, 200, 200] and ckpt["warmed"] == 300 and ckpt["drawn"] == 200
     assert not (tmp / "out").exists()
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(infer, "find_map", lambda *a, **k: pytest.fail("MAP searched again"))
-        mp.setattr(Sampler, "init", lambda *a, **k: pytest.fail("sampler initialised again"))
-        out = infer.run_job(job, progress=False)
+    steps, out = run_job(True)
+    assert steps == [200, 200, 200, 200]  # the draws left: 800 of 1000
     return job, out
 
 
