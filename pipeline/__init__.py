@@ -35,4 +35,6 @@ def compilation_cache() -> None:
     import jax
 
     jax.config.update("jax_compilation_cache_dir", folder)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    # small programs too: a job's random draws and the sampler's initialisation compiled in
+    # 0.2-0.9 s each on every run with JAX's default of 1 s
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
