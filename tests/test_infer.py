@@ -254,3 +254,16 @@ def test_report_reuses_the_fitted_curves_it_computed_for_the_likelihood(tiny_run
     written = pd.read_csv(out / "metrics.csv")
     for col in ("stress_rmse_kpa", "stress_coverage", "eps_v_rmse", "lpd", "failed_share"):
         np.testing.assert_allclose(written[col], again[col], rtol=1e-7, err_msg=col)
+
+
+def test_chains_run_one_per_core_only_with_rk4():
+    """Under `pmap`, diffrax's adjoint fails on a potential built from the sampler's
+    arguments (found with Tsit5 on the bundled job): such problems run vectorised."""
+    from pipeline.calibration.infer import build_problem, parallel_chains
+    from pipeline.calibration.job import DEFAULT_JOB, load_job
+
+    job = load_job(DEFAULT_JOB)
+    assert parallel_chains(build_problem(job))
+    for solver in ({"name": "tsit5", "rtol": 1e-4}, {"name": "kvaerno5"}):
+        job.solver = solver
+        assert not parallel_chains(build_problem(job)), solver

@@ -440,6 +440,14 @@ def _near_chains(prob: Problem, to_latent, w: np.ndarray, seed: int, n: int = 64
             "ill-conditioned posterior: too many free parameters for these tests?)")
 
 
+def parallel_chains(prob: Problem) -> bool:
+    """Whether the chains may run one per core: only where every scene integrates with
+    RK4 (diffrax's adjoint under `pmap` fails, `pipeline.calibration.nuts`)."""
+    from models.likelihood import solver_for
+
+    return all(solver_for(prob.spec, scene).name == "rk4" for scene, _ in prob.groups)
+
+
 @lru_cache(maxsize=8)
 def _potential_gen(spec, idx: tuple[tuple[int, ...], ...], names: tuple[str, ...]):
     """The sampler's potential of a whitened position, built from its arguments (the
@@ -545,7 +553,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
     to_latent = _whitening(names, x_map, L)
     gen = _potential_gen(prob.spec, tuple(tuple(idx) for _, idx in prob.groups), tuple(names))
     sampler = sampler_for(gen, job.warmup, job.chains, float(job.setting("target_accept")),
-                          int(job.setting("max_tree_depth")))
+                          int(job.setting("max_tree_depth")), parallel=parallel_chains(prob))
     # the sampler's arguments, not constants of its program: one compilation per shape
     args = (prob.base, [scene for scene, _ in prob.groups], prob.obs, jnp.asarray(x_map),
             jnp.asarray(L))

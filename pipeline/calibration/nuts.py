@@ -10,7 +10,11 @@ parameters, test kinds, grid sizes) therefore compiles one program, which the pe
 compilation cache serves to every later run, seed and data set of that shape.
 
 Chains run one per device (`pmap`) where XLA sees enough devices (the CLI exposes one per
-core), else vectorised on one.
+core) and the caller allows it, else vectorised on one. Not allowed where a scene uses a
+diffrax solver: under `pmap`, equinox's checkpointed while loop (diffrax's adjoint) fails
+to differentiate a vector field that closes over the sampler's arguments ("Closure-
+converted function called with different dynamic arguments"; bundled job with Tsit5,
+equinox as pinned); vectorised it works.
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ class Sampler:
     axis: chain); `run(state, args, steps)` advances every chain by `steps` transitions."""
 
     def __init__(self, potential_gen: Callable, warmup: int, chains: int,
-                 target_accept: float, max_tree_depth: int):
+                 target_accept: float, max_tree_depth: int, parallel: bool = True):
         from numpyro.infer.hmc import hmc
 
         self.warmup, self.chains = warmup, chains
@@ -49,7 +53,7 @@ class Sampler:
         self._settings = dict(num_warmup=warmup, dense_mass=True,
                               target_accept_prob=target_accept,
                               max_tree_depth=max_tree_depth, trajectory_length=None)
-        self.parallel = 1 < chains <= jax.local_device_count()
+        self.parallel = parallel and 1 < chains <= jax.local_device_count()
         self._init = self._over_chains(self._init_one, (0, 0, None))
         self._runs: dict[int, Callable] = {}
 
@@ -97,7 +101,7 @@ class Sampler:
 
 @lru_cache(maxsize=8)
 def sampler_for(potential_gen: Callable, warmup: int, chains: int, target_accept: float,
-                max_tree_depth: int) -> Sampler:
+                max_tree_depth: int, parallel: bool = True) -> Sampler:
     """One `Sampler` per setting in a process, so that jobs of one shape run in one process
     (tests, batch workers) reuse its compiled programs, not only the persistent cache."""
-    return Sampler(potential_gen, warmup, chains, target_accept, max_tree_depth)
+    return Sampler(potential_gen, warmup, chains, target_accept, max_tree_depth, parallel)
