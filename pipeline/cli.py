@@ -274,6 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--reps", type=int, default=None,
                     help="sbc: replications (default 50, quick 6)")
     bp.add_argument("--seed", type=int, default=0, help="sbc: seed of the prior draws")
+    bp.add_argument("--budget-min", type=float, default=None,
+                    help="sbc: start no replication after this many minutes (the same "
+                         "command with the same --out resumes)")
     bp.add_argument("--batch", type=int, default=256)
     bp.add_argument("--job", default=None, help="infer: job file (default: the bundled one)")
     bp.add_argument("--output", default=None, help="infer: output folder")

@@ -46,7 +46,10 @@ BATCH = """
 [batch]
 name = "tiny-batch"
 output = "{out}"
-workers = 2
+# one worker: the jobs run one after the other, so that the kill after the first one
+# finds the other unfinished (a and c share their programs: on two workers they finished
+# within the same fraction of a second)
+workers = 1
 
 [[jobs]]
 file = "a.toml"
@@ -95,7 +98,7 @@ def batch_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def batch_run(batch_dir):
-    """Killed (SIGKILL to the whole process group, Dask workers included) as soon as its
+    """Killed (SIGKILL to the whole process group, the Dask worker included) as soon as its
     first job is complete, then rerun to the end in this process."""
     from pipeline.calibration.batch import run_batch
 

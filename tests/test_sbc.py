@@ -52,3 +52,17 @@ def test_small_gsh_sbc():
         assert np.all((r >= 0) & (r <= L))
     assert len(rows) == 4 * summary[0]["replications"]
     assert all(row["L"] == L and 0 <= row["rank"] <= L for row in rows)
+
+    # resumed with every replication done: nothing is sampled again, the same ranks come
+    # back; a budget of 0 starts none; rows of other truths are refused
+    quiet = {"points": 11, "log": lambda *a, **k: None}
+    again, _, _ = sbc.run_sbc(reps=4, warmup=100, samples=100, thin=2, seed=3, done=rows,
+                              budget_s=0.0, **quiet)
+    assert again == rows
+    part, summary_part, _ = sbc.run_sbc(reps=4, warmup=100, samples=100, thin=2, seed=3,
+                                        done=rows[:4], budget_s=0.0, **quiet)
+    assert part == rows[:4] and summary_part[0]["replications"] == 1
+    other = [{**r, "truth": 1.1 * r["truth"]} for r in rows]  # e.g. another seed's
+    with pytest.raises(ValueError, match="other truths"):
+        sbc.run_sbc(reps=4, warmup=100, samples=100, thin=2, seed=3, done=other,
+                    budget_s=0.0, **quiet)

@@ -76,9 +76,13 @@ def simulate_truths(reps: int, seed: int, points: int = 21) -> dict[str, np.ndar
 
 
 def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
-            points: int = 21, log=print, on_replication=None):
+            points: int = 21, log=print, on_replication=None, done: list[dict] = (),
+            budget_s: float = math.inf):
     """The replications; returns (per-replication rows, summary rows, ranks by name).
-    `on_replication(rows)` is called after each (e.g. to save what is done so far)."""
+    `on_replication(rows)` is called after each (e.g. to save what is done so far).
+    `done`: rows of an earlier run with the same settings (its saved `sbc.csv`); their
+    replications are kept, not run again, once their truths are checked to be these.
+    No replication is started after `budget_s` seconds: the rows are then those done."""
     import jax
     import jax.numpy as jnp
     from numpyro.infer import MCMC, NUTS, init_to_median
@@ -97,10 +101,25 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
     names = [*FREE, "sigma_q", "sigma_v"]
     L = samples // thin - 1  # L + 1 = samples/thin has divisors, for equal rank bins
     rows, skipped = [], 0
+    earlier = {(int(r["rep"]), r["param"]): r for r in done}
+    start = time.perf_counter()
     for i in range(reps):
         if int(truths["n_failed"][i]) > 0:
             skipped += 1
             continue
+        if (i, names[0]) in earlier:
+            kept = [earlier[(i, n)] for n in names]
+            if any(int(r["L"]) != L or not np.isclose(float(r["truth"]), float(truths[n][i]),
+                                                       rtol=1e-9)
+                   for r, n in zip(kept, names, strict=True)):
+                raise ValueError(f"replication {i} of the earlier run has other truths or "
+                                 "another L: not the same settings (seed, reps, draws)")
+            rows.extend(kept)
+            continue
+        if time.perf_counter() - start > budget_s:
+            log(f"  stopped before replication {i + 1}: the budget of {budget_s:.0f} s is "
+                "spent; the same command with the same --out continues", flush=True)
+            break
         data = [{"q_kpa": jnp.asarray(truths["q_0"][i]),
                  "eps_v": jnp.asarray(truths["eps_v_0"][i])}]
         t0 = time.perf_counter()
@@ -185,6 +204,11 @@ def run(args) -> int:
     print(f"gsh bench sbc: {reps} replications, drained triaxial, free {', '.join(FREE)} "
           f"(+ noise scales), NUTS {warmup} + {samples} draws thinned by {thin}")
     out = Path(args.out) if args.out else None
+    done = []
+    if out is not None and (out / "sbc.csv").is_file():  # an earlier run: resumed
+        done = pd.read_csv(out / "sbc.csv").to_dict("records")
+        print(f"  resuming: {len({r['rep'] for r in done})} replications in {out}/sbc.csv "
+              "are kept")
 
     def save(rows):  # after every replication: a long run that stops keeps its ranks
         if out is not None:
@@ -193,8 +217,14 @@ def run(args) -> int:
             atomic_write(out / "sbc.csv", lambda tmp: df.to_csv(tmp, index=False))
 
     t0 = time.perf_counter()
-    rows, summary, rank_arrays = run_sbc(reps, warmup, samples, thin, seed=args.seed,
-                                         on_replication=save)
+    try:
+        rows, summary, rank_arrays = run_sbc(
+            reps, warmup, samples, thin, seed=args.seed, on_replication=save, done=done,
+            budget_s=60.0 * args.budget_min if args.budget_min is not None else math.inf)
+    except ValueError as exc:
+        from pipeline.io import UserError
+
+        raise UserError(f"{out}/sbc.csv: {exc}; use another --out") from None
     s = pd.DataFrame(summary)
     print(f"  done in {time.perf_counter() - t0:.0f} s")
     for _, r in s.iterrows():
