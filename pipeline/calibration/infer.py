@@ -567,16 +567,23 @@ def run_job(job: Job, progress: bool = True) -> Path:
     if progress and ckpt["warmed"] < job.warmup:
         print(f"[{job.name}] NUTS warmup: {job.chains} chains x {job.warmup} "
               f"({'one per core' if sampler.parallel else 'vectorised'})", flush=True)
-    while ckpt["warmed"] < job.warmup:
-        steps = min(chunk, job.warmup - ckpt["warmed"])
-        t_run = time.perf_counter()
-        state, d = sampler.run(ckpt["state"], args, steps)
-        ckpt["warmup_div"].append(d.diverging)
-        ckpt["warmed"] += steps
-        t0 = _checkpoint(ckpt, ckpt_path, state, t0)
-        if progress:
-            print(_progress_line("warmup", ckpt["warmed"], job.warmup, state, d, t0 - t_run),
-                  flush=True)
+
+    def advance(phase: str, count: str, total: int, keep) -> None:
+        """Chunks of the sampler until `ckpt[count]` reaches `total`, each kept (`keep`)
+        and checkpointed."""
+        nonlocal t0
+        while ckpt[count] < total:
+            steps = min(chunk, total - ckpt[count])
+            t_run = time.perf_counter()
+            state, d = sampler.run(ckpt["state"], args, steps)
+            keep(d)
+            ckpt[count] += steps
+            t0 = _checkpoint(ckpt, ckpt_path, state, t0)
+            if progress:
+                print(_progress_line(phase, ckpt[count], total, state, d, t0 - t_run),
+                      flush=True)
+
+    advance("warmup", "warmed", job.warmup, lambda d: ckpt["warmup_div"].append(d.diverging))
     if ckpt["warmup_div"]:  # checked once, when the warmup ends
         div, ckpt["warmup_div"] = np.concatenate(ckpt["warmup_div"], axis=1), []
         stuck = stuck_warmup(div, float(job.setting("stuck_divergent")))
@@ -585,18 +592,13 @@ def run_job(job: Job, progress: bool = True) -> Path:
             shutil.rmtree(partial)  # nothing half-written is left behind
             raise UserError(f"{job.path}: NUTS is stuck, no posterior returned: {stuck}; "
                             f"{_near_chains(prob, to_latent, w, job.seed)}")
-    while ckpt["drawn"] < job.samples:
-        steps = min(chunk, job.samples - ckpt["drawn"])
-        t_run = time.perf_counter()
-        state, d = sampler.run(ckpt["state"], args, steps)
+
+    def keep_draws(d) -> None:
         ckpt["samples"].append(d.z)
         ckpt["extra"].append({"diverging": d.diverging, "energy": d.energy,
                               "num_steps": d.num_steps})
-        ckpt["drawn"] += steps
-        t0 = _checkpoint(ckpt, ckpt_path, state, t0)
-        if progress:
-            print(_progress_line("draws", ckpt["drawn"], job.samples, state, d, t0 - t_run),
-                  flush=True)
+
+    advance("draws", "drawn", job.samples, keep_draws)
     sampling_s = ckpt["elapsed"]
     samples = to_latent(np.concatenate(ckpt["samples"], axis=1), np)
     extra = {k: np.concatenate([s[k] for s in ckpt["extra"]], axis=1)
