@@ -485,8 +485,47 @@ def simulate(p: Params | hypoplastic.HypoParams, scene: Scene,
                                                                        jnp.nan)
     # the solver's own failure, met between output points, wins where it came no later
     inner = (fail_code != Status.OK) & (k_stop <= first)
+    if not scene.terms.hypoplastic:
+        out, s, at = _held_at_crossing(out, first, jnp.where(inner, Status.OK, status), p,
+                                       scene)
+        k = jnp.clip(first, 1, n - 1)
+        t_first = jnp.where(at, ts[k - 1] + s * (ts[k] - ts[k - 1]), t_first)
+        eps_first = jnp.where(at, out["eps_a"][k], eps_first)
     return Result(
         t=ts, status=jnp.where(inner, fail_code, status).astype(jnp.int32),
         fail_index=jnp.where(inner, k_stop, first).astype(jnp.int32),
         fail_t=jnp.where(inner, fail_t, t_first), fail_eps_a=jnp.where(inner, eps_stop, eps_first),
         **out)
+
+
+def _held_at_crossing(out: dict, first: Array, status: Array, p: Params,
+                      scene: Scene) -> tuple[dict, Array, Array]:
+    """Where a GSH curve first fails at an output point flagged `loose` (`rho` below
+    `rho_lp`) or `yield` (`min_eig <= 0`): the crossing of that threshold, interpolated
+    linearly between the last valid point and the flagged one, and the outputs from
+    `first` on held at it.
+
+    Holding the flagged point instead made the held curve jump by a whole output
+    interval whenever the crossing passed an output point, a step in the likelihood
+    of a curve continued as plastic there (`models.likelihood.PLASTIC`): next to the
+    drained KFS posterior, where loose specimens dilate to `rho_lp`, NUTS met it as a
+    wall of divergences. `status` is the flagged points' (OK where the solver's own
+    failure came first). Returns the outputs, the crossing's fraction `s` of the interval
+    before `first`, and whether there is such a crossing.
+    """
+    n = out["eps_a"].shape[0]
+    k = jnp.clip(first, 1, n - 1)
+    # in void ratio (the held e is then e_lp exactly: it is interpolated like the outputs)
+    margin = jnp.where(status == Status.LOOSE, scene.rho_s / p.rho_lp - 1.0 - out["e"],
+                       out["min_eig"])
+    m0, m1 = margin[k - 1], margin[k]
+    at = (first >= 1) & (first < n) & (
+        (status == Status.LOOSE) | (status == Status.YIELD)) & (m0 > 0) & (m1 <= 0)
+    s = jnp.where(at, m0 / jnp.where(at, m0 - m1, 1.0), 1.0)
+    tail = at & (jnp.arange(n) >= first)
+
+    def held(x: Array) -> Array:
+        x1 = jnp.where(jnp.isfinite(x[k]), x[k], x[k - 1])  # no inf * 0 in the gradient
+        return jnp.where(tail, x[k - 1] + s * (x1 - x[k - 1]), x)
+
+    return {c: held(x) for c, x in out.items()}, s, at

@@ -46,8 +46,13 @@ tangent stiffness vanishes, so the held curve joins the computed one without a j
 value, and the likelihood stays finite on both sides of the boundary where the yield
 strain crosses the end of the test, instead of a `-inf` wall that NUTS meets as
 divergences (`yield_edge = "plastic"`, the default; "reject" treats a yield as a failed
-solve). Any other failed solve (and a yield at the first point) adds `-inf` (a
-divergence for NUTS), its points are masked, and nothing becomes NaN.
+solve). A dilating specimen that reaches random loose packing (`Status.LOOSE`, density
+below `rho_lp`) is continued the same way, at the crossing of `rho_lp` interpolated
+between output points (`integrate._held_at_crossing`), so the held values move
+continuously with the parameters: as a failed solve it was a `-inf` wall next to the
+drained KFS posterior (loose specimens of `alpha1` dilate), where NUTS's step size fell
+to 1e-155. Any other failed solve (and a yield or loose state at the first point) adds
+`-inf` (a divergence for NUTS), its points are masked, and nothing becomes NaN.
 """
 
 from __future__ import annotations
@@ -71,9 +76,12 @@ RATIO_OF = {"lambda1": "lambda", "zeta1": "eta1", "gamma1": "eta1"}
 PACKING = {"rho_cp": "above:rho0", "rho_lp": "below:rho0"}  # GSH's packing densities
 NOISE_SCALES = ("absolute", "stress")
 YIELD_EDGES = ("plastic", "reject")
-# where the elastic solution ends: the energy's convexity limit, or a control that finds
-# no rates there (a limit point in a mixed stress-strain control)
-PLASTIC = (Status.YIELD, Status.CONTROL)
+# where the elastic solution ends: the energy's convexity limit, a control that finds no
+# rates there (a limit point in a mixed stress-strain control), or a dilating specimen at
+# random loose packing (below rho_lp w1 is not jointly convex in (rho, Delta): it cannot
+# loosen further, so the curve goes on at constant volume and stress, a critical state at
+# rho_lp)
+PLASTIC = (Status.YIELD, Status.CONTROL, Status.LOOSE)
 
 
 def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:

@@ -16,9 +16,17 @@ def test_yield_is_flagged_with_its_strain(params):
     assert Status(int(res.status)) == Status.YIELD
     k = int(res.fail_index)
     assert 1 < k < scene.n
-    assert float(res.min_eig[k]) <= 0 < float(res.min_eig[k - 1])
+    assert float(res.min_eig[k - 1]) > 0
+    # held where min_eig crosses zero, interpolated inside the flagged output interval
+    assert abs(float(res.min_eig[k])) < 1e-6 * float(res.min_eig[k - 1])
     assert np.all(np.asarray(res.valid)[:k]) and not np.any(np.asarray(res.valid)[k:])
-    np.testing.assert_allclose(res.fail_eps_a, res.eps_a[k])
+    h = 0.2 / (scene.n - 1)
+    assert float(res.eps_a[k - 1]) < float(res.fail_eps_a) < float(res.eps_a[k - 1]) + h
+    np.testing.assert_allclose(res.eps_a[k:], res.fail_eps_a)
+    # a ten times finer grid puts the crossing within a tenth of the coarse interval
+    fine = models.simulate(params, models.make_scene("undrained_triaxial", 100.0, 0.8,
+                                                     eps_a_max=0.2, n=1001))
+    assert abs(float(fine.fail_eps_a) - float(res.fail_eps_a)) < 0.1 * h
     # up to the flagged point q/p stays within the convexity bound sqrt(3/xi)
     qp = np.asarray(res.q / res.p)[:k]
     assert np.max(qp) <= np.sqrt(3 / float(params.xi)) + 1e-9
@@ -122,6 +130,59 @@ def test_state_between_rho_lp_star_and_rho_lp_is_flagged_loose(params):
         assert Status(int(res.status)) == expected
         if expected == Status.LOOSE:
             assert int(res.fail_index) == 0
+
+
+def _dilating_loose(alpha1: float, n: int = 31):
+    """A loose specimen of `alpha1` that dilates to `rho_lp` in drained compression."""
+    from models import families
+
+    p = families.make("alpha1", {})._replace(alpha1=alpha1)
+    scene = models.make_scene("drained_triaxial", 100.0, 1.0, eps_a_max=0.3, n=n,
+                              terms=models.Terms(model="alpha1"))
+    return p, models.simulate(p, scene)
+
+
+def test_dilation_to_loose_packing_is_held_where_density_crosses_rho_lp():
+    """The crossing of `rho_lp` is interpolated between output points: the held state's
+    density is `rho_lp`, its strain agrees with a 100 times finer grid's, and the held
+    values move continuously as the crossing passes an output point (holding the flagged
+    point jumped by one output interval there: a step in the likelihood)."""
+    p, res = _dilating_loose(95.0)
+    assert Status(int(res.status)) == Status.LOOSE
+    k = int(res.fail_index)
+    assert 1 < k < 31
+    rho = 2650.0 / (1.0 + np.asarray(res.e))
+    assert rho[k - 1] > float(p.rho_lp)
+    np.testing.assert_allclose(rho[k:], float(p.rho_lp), rtol=1e-9)
+    _, fine = _dilating_loose(95.0, n=3001)
+    assert abs(float(fine.fail_eps_a) - float(res.fail_eps_a)) < 1e-4  # interval: 0.01
+
+    # alpha1 where the crossing passes output point k: bisect between k and k - 1
+    lo, hi = 95.0, 120.0  # more alpha1 dilates faster: the crossing comes earlier
+    assert int(_dilating_loose(hi)[1].fail_index) < k
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if int(_dilating_loose(mid)[1].fail_index) == k else (lo, mid)
+    (_, a), (_, b) = _dilating_loose(lo), _dilating_loose(hi)
+    assert int(a.fail_index) == k and int(b.fail_index) == k - 1
+    step = abs(float(a.eps_v[k - 1] - a.eps_v[k - 2]))  # one output interval's dilation
+    assert step > 1e-3
+    for x in ("eps_v", "q", "eps_a"):
+        assert abs(float(getattr(a, x)[-1] - getattr(b, x)[-1])) < 1e-6 * max(
+            1.0, abs(float(getattr(a, x)[-1]))), x
+
+
+def test_a_curve_that_dilates_to_loose_packing_is_continued_as_plastic():
+    """In the likelihood (`held_curves`), a curve that turns loose after its first point
+    is usable, held at the crossing; under `yield_edge = "reject"` it is a failed solve."""
+    from models.likelihood import held_curves
+
+    _, res = _dilating_loose(95.0)
+    ok, valid, values = held_curves(res, plastic=True)
+    assert bool(ok) and bool(np.all(np.asarray(valid)))
+    np.testing.assert_allclose(values["eps_v"][-1], res.eps_v[int(res.fail_index)])
+    ok, valid, _ = held_curves(res, plastic=False)
+    assert not bool(ok) and not bool(np.any(np.asarray(valid)))
 
 
 def test_control_converges_at_the_start_of_a_dense_drained_test():
