@@ -92,9 +92,9 @@ JOB: dict[str, tuple[Key, ...]] = {
             "stress (`stress`), so high-pressure tests do not dominate the fit; `eps_v` "
             "stays absolute", choices=NOISE_SCALES),
         Key("yield_edge", "string", "plastic", "a curve that reaches the yield edge (the "
-            "energy's convexity limit) inside a test: continued as ideally plastic, its "
-            "values held where it yields (`plastic`), or a failed solve with likelihood 0 "
-            "(`reject`)", choices=YIELD_EDGES),
+            "energy's convexity limit) or dilates to random loose packing inside a test: "
+            "continued as ideally plastic, its values held where it happens (`plastic`), "
+            "or a failed solve with likelihood 0 (`reject`)", choices=YIELD_EDGES),
         Key("description", "string", None, "free text, shown in the report"),
     ),
     "tests": (
