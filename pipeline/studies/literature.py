@@ -47,9 +47,12 @@ DRAINED_FIT = ("TMD2", "TMD4", "TMD7", "TMD9", "TMD12", "TMD14", "TMD17", "TMD19
                "TMD24")
 DRAINED_ALL = tuple(f"TMD{i}" for i in range(1, 26))
 SAMPLER = {"chains": 2, "warmup": 300, "samples": 300, "seed": 0}
-# jobs run longer, so that the best variant of a set can pass (r-hat 1.013, bulk ESS 226
-# at 300 + 300)
-LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 600}}
+# jobs run longer, so that the best variant of a set can pass (lode_hardening: r-hat 1.013,
+# bulk ESS 226 at 300 + 300; drained alpha1 with loose packing held as plastic: r-hat
+# 1.022, ESS 184, no divergence at 300 + 300 in 405 s)
+LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 600},
+          "kfs-drained-alpha1": {"warmup": 300, "samples": 900},
+          "kfs-drained-hardening": {"warmup": 300, "samples": 900}}
 POINTS = 31
 
 UNDRAINED_COMPRESSION = tuple(f"TMU{i}" for i in range(1, 7))
