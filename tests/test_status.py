@@ -184,6 +184,16 @@ def test_a_curve_that_dilates_to_loose_packing_is_continued_as_plastic():
     ok, valid, _ = held_curves(res, plastic=False)
     assert not bool(ok) and not bool(np.any(np.asarray(valid)))
 
+    # the held values' derivative in alpha1 is finite and agrees with central differences
+    def held_sum(a1):
+        _, r = _dilating_loose(a1)
+        _, _, v = held_curves(r)
+        return jnp.sum(v["eps_v"]) + jnp.sum(v["q"]) / 1e6
+
+    g = float(jax.grad(held_sum)(95.0))
+    fd = (float(held_sum(95.0 + 1e-3)) - float(held_sum(95.0 - 1e-3))) / 2e-3
+    assert np.isfinite(g) and abs(g - fd) < 1e-4 * abs(fd), (g, fd)
+
 
 def test_control_converges_at_the_start_of_a_dense_drained_test():
     """Found next to the posterior mode of `kfs-drained-hardening`: at these values
