@@ -52,8 +52,9 @@ SAMPLER = {"chains": 2, "warmup": 300, "samples": 300, "seed": 0}
 # 1.022, ESS 184, no divergence at 300 + 300 in 405 s)
 LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 600},
           "kfs-drained-alpha1": {"warmup": 300, "samples": 900},
-          # 23 divergences at 0.8, at the narrow end of the alpha1-k_c ridge (not a wall)
-          "kfs-drained-hardening": {"warmup": 300, "samples": 900, "target_accept": 0.95}}
+          # 23 divergences at 0.8, at the narrow end of the alpha1-k_c ridge (not a wall);
+          # at 0.95 none, ESS 286 in 900 draws per chain
+          "kfs-drained-hardening": {"warmup": 300, "samples": 1500, "target_accept": 0.95}}
 POINTS = 31
 
 UNDRAINED_COMPRESSION = tuple(f"TMU{i}" for i in range(1, 7))
