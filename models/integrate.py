@@ -127,8 +127,10 @@ class Result(eqx.Module):
     output index that is not valid (`n` if all are); values from there on are not to be
     used. `valid` is the mask of usable points. `fail_t` and `fail_eps_a` say where the
     failure happened (NaN if the curve is complete): the last valid state before it when
-    the solver met it between output points (a singular control, non-finite rates), else
-    the first flagged output point; the state is held there, so the arrays stay finite.
+    the solver met it between output points (a singular control, non-finite rates); for
+    an output point flagged `loose` or `yield` (`min_eig <= 0`), the crossing of
+    `rho_lp` or of `min_eig = 0` interpolated inside the interval before it; else the
+    first flagged output point. The state is held there, so the arrays stay finite.
     """
 
     t: Array
