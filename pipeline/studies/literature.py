@@ -47,10 +47,10 @@ DRAINED_FIT = ("TMD2", "TMD4", "TMD7", "TMD9", "TMD12", "TMD14", "TMD17", "TMD19
                "TMD24")
 DRAINED_ALL = tuple(f"TMD{i}" for i in range(1, 26))
 SAMPLER = {"chains": 2, "warmup": 300, "samples": 300, "seed": 0}
-# jobs run longer, so that the best variant of a set can pass (lode_hardening: r-hat 1.013,
-# bulk ESS 226 at 300 + 300, 50 divergences at 600 + 600 on the alpha1-k_c ridge, 7 in
-# the tails at 600 + 1500 and target_accept 0.95 (r-hat 1.006, ESS 729); drained alpha1 with loose packing held as plastic: r-hat
-# 1.022, ESS 184, no divergence at 300 + 300 in 405 s)
+# jobs run longer, so that the best variant of a set can pass. lode_hardening: r-hat 1.013,
+# bulk ESS 226 at 300 + 300; 50 divergences at 600 + 600 on the alpha1-k_c ridge; 7 in the
+# tails at 600 + 1500 and target_accept 0.95 (r-hat 1.006, ESS 729). Drained alpha1 with
+# loose packing held as plastic: r-hat 1.022, ESS 184, no divergence at 300 + 300 in 405 s
 LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
                                                 "target_accept": 0.99},
           "kfs-drained-alpha1": {"warmup": 300, "samples": 900},
