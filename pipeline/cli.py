@@ -88,6 +88,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_infer(args) -> int:
+    from pipeline.calibration.diagnostics import slowest_text
     from pipeline.calibration.infer import run_job
     from pipeline.calibration.job import DEFAULT_JOB, load_job
 
@@ -106,6 +107,9 @@ def cmd_infer(args) -> int:
     print(f"[{job.name}] verdict {diag['verdict'].upper()}"
           + (f" ({'; '.join(diag['failed'])})" if diag["failed"] else "")
           + f" in {time.perf_counter() - t0:.0f} s; wrote {out}/")
+    if "slowest" in diag:
+        print(f"  slowest to mix: {slowest_text(diag['slowest'])}; more draws ([sampler] "
+              "samples), or fix what the tests do not constrain (report.html)")
     for n, v in {**fitted["parameters"], **fitted.get("derived", {})}.items():
         flag = "" if v.get("constraint", "data") == "data" else f"  ({v['constraint']})"
         what = f"  = {v['definition']}" if "definition" in v else ""

@@ -267,3 +267,15 @@ def test_chains_run_one_per_core_only_with_rk4():
     for solver in ({"name": "tsit5", "rtol": 1e-4}, {"name": "kvaerno5"}):
         job.solver = solver
         assert not parallel_chains(build_problem(job)), solver
+
+
+def test_slowest_names_the_fewest_effective_draws_first():
+    from pipeline.calibration.diagnostics import slowest, slowest_text
+
+    ess = {"B0": 31.5, "lambda": 131.0, "lambda1": 26.0, "c_h": 417.0, "k_c": float("nan")}
+    rhat = {"B0": 1.068, "lambda": 1.023, "lambda1": 1.083, "c_h": 1.004, "k_c": 1.2}
+    rows = slowest(ess, rhat, k=3)
+    # a NaN ESS (a chain that never moved) is the worst, then the fewest draws
+    assert [r["parameter"] for r in rows] == ["k_c", "lambda1", "B0"]
+    assert rows[1] == {"parameter": "lambda1", "ess_bulk": 26.0, "r_hat": 1.083}
+    assert slowest_text(rows[1:2]) == "lambda1 (ESS 26, r-hat 1.083)"

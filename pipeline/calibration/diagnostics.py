@@ -29,5 +29,20 @@ def verdict(rhat_max: float, ess_bulk_min: float, divergences: int, n_failed: in
             "thresholds": {"rhat_max": RHAT_MAX, "ess_bulk_min": ESS_MIN, "divergences": 0}}
 
 
+def slowest(ess_bulk: dict[str, float], r_hat: dict[str, float], k: int = 3) -> list[dict]:
+    """The `k` sampled quantities with the fewest effective draws, for a failed verdict:
+    where a user looks first (more draws, a tighter prior, or the parameter fixed)."""
+    order = sorted(ess_bulk, key=lambda n: (ess_bulk[n] if ess_bulk[n] == ess_bulk[n]
+                                            else -1.0))
+    return [{"parameter": n, "ess_bulk": float(ess_bulk[n]), "r_hat": float(r_hat[n])}
+            for n in order[:k]]
+
+
+def slowest_text(rows: list[dict]) -> str:
+    """`slowest`'s rows in one phrase: 'lambda1 (ESS 26, r-hat 1.083), B0 (ESS 31, ...)'."""
+    return ", ".join(f"{r['parameter']} (ESS {r['ess_bulk']:.0f}, r-hat {r['r_hat']:.3f})"
+                     for r in rows)
+
+
 def write_json(path: Path, obj) -> None:
     atomic_write(path, lambda tmp: tmp.write_text(json.dumps(obj, indent=2, default=float)))

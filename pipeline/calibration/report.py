@@ -13,7 +13,14 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import __version__
-from pipeline.calibration.diagnostics import verdict, write_json
+from pipeline.calibration.diagnostics import (
+    ESS_MIN,
+    RHAT_MAX,
+    slowest,
+    slowest_text,
+    verdict,
+    write_json,
+)
 from pipeline.io import atomic_write, shown_path
 
 
@@ -127,6 +134,8 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
     n_failed = int(np.sum(dt.sample_stats["failed_solves"].values))
     bfmi = np.atleast_1d(np.asarray(az.bfmi(dt)["energy"].values, float)).tolist()
     diag = verdict(rhat, ess, div, n_failed)
+    if not (rhat <= RHAT_MAX and ess >= ESS_MIN):
+        diag["slowest"] = slowest(summ["ess_bulk"].to_dict(), summ["r_hat"].to_dict())
     diag["bfmi_per_chain"] = bfmi
     if min(bfmi) < 0.3:
         diag["warnings"] = [f"low BFMI {min(bfmi):.2f} (< 0.3)"]
@@ -340,6 +349,8 @@ def render_html(prob, summ, diag, fitted, figs, metrics) -> str:
     img = "".join(f"<h3>{html.escape(k)}</h3><img src='data:image/png;base64,{v}' "
                   f"alt='{html.escape(k)}' style='max-width:100%'>" for k, v in figs.items())
     fails = "".join(f"<li>{html.escape(f)}</li>" for f in diag["failed"]) or "<li>none</li>"
+    slow = (f"<p>Slowest to mix: {html.escape(slowest_text(diag['slowest']))}.</p>"
+            if "slowest" in diag else "")
     gate = ("" if ok else "<p class='fail'><b>The chains did not pass their diagnostics.</b> "
             "The values below describe where the chains were, not a converged posterior: no "
             "parameter is called constrained, and the numbers are not a calibration to use. "
@@ -360,6 +371,7 @@ Sampling took {diag['sampling_seconds']:.0f} s.</p>
 sampled quantity (the noise scales included). Measured: max r-hat {diag['rhat_max']:.3f},
 min bulk ESS {diag['ess_bulk_min']:.0f}, {diag['divergences']} divergences, BFMI per chain
 {', '.join(f'{b:.2f}' for b in diag['bfmi_per_chain'])}. Failed checks:</p><ul>{fails}</ul>
+{slow}
 {gate}
 <h2>Every sampled quantity (posterior median, sd, 94 % HDI)</h2>
 <table><tr><th>quantity</th><th>median</th><th>sd</th><th>94 % HDI</th><th>unit</th>
