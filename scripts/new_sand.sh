@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# The new-sand check (issue "GSH that describes real sand", item 7), as a new user runs
+# it: three drained tests of a sand the variants' defaults were never tuned on, its index
+# void ratios as rho_cp and rho_lp, `gsh job init --model hardening`, `gsh infer`.
+# No measured curves of a second sand are at hand, so the "sand" is synthetic: von
+# Wolffersdorff hypoplasticity with parameter values of the kind published for Toyoura
+# sand (data/new_sand/hypoplastic_truth.json; e_min 0.61, e_max 0.98), 5 kPa and 5e-4
+# noise. A model mismatch like real data's (hypoplastic truth, GSH fitted), NOT a real
+# sand. Writes reports/new_sand/ (the run's tables and its log).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT="$PWD"
+bash scripts/setup.sh
+WORK="$(mktemp -d)"
+trap 'rm -rf "$WORK"' EXIT
+.venv/bin/gsh synth --model hypoplastic --params data/new_sand/hypoplastic_truth.json \
+    --scene data/new_sand/scene_dense.json data/new_sand/scene_medium.json \
+    data/new_sand/scene_loose.json --out "$WORK" --noise-q-kpa 5 --noise-v 0.0005 --seed 1
+cp data/new_sand/tests.csv "$WORK/"
+.venv/bin/gsh job init "$WORK/tests.csv" --model hardening --out "$WORK/hardening/job.toml" \
+    --e-min 0.61 --e-max 0.98
+(cd "$WORK" && "$ROOT/.venv/bin/gsh" infer hardening/job.toml) 2>&1 | tee "$WORK/infer.log"
+mkdir -p reports/new_sand
+cp "$WORK"/runs/hardening/{diagnostics.json,metrics.csv,params_fitted.json,summary.csv} \
+    "$WORK/infer.log" "$WORK/hardening/job.toml" reports/new_sand/
+echo "wrote reports/new_sand/"
