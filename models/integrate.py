@@ -488,11 +488,10 @@ def simulate(p: Params | hypoplastic.HypoParams, scene: Scene,
     # the solver's own failure, met between output points, wins where it came no later
     inner = (fail_code != Status.OK) & (k_stop <= first)
     if not scene.terms.hypoplastic:
-        out, s, at = _held_at_crossing(out, first, jnp.where(inner, Status.OK, status), p,
-                                       scene)
-        k = jnp.clip(first, 1, n - 1)
-        t_first = jnp.where(at, ts[k - 1] + s * (ts[k] - ts[k - 1]), t_first)
-        eps_first = jnp.where(at, out["eps_a"][k], eps_first)
+        out, t_cross, at = _held_at_crossing(out, first, jnp.where(inner, Status.OK, status),
+                                             p, scene)
+        t_first = jnp.where(at, t_cross, t_first)
+        eps_first = jnp.where(at, out["eps_a"][-1], eps_first)  # the tail holds the crossing
     return Result(
         t=ts, status=jnp.where(inner, fail_code, status).astype(jnp.int32),
         fail_index=jnp.where(inner, k_stop, first).astype(jnp.int32),
@@ -512,8 +511,8 @@ def _held_at_crossing(out: dict, first: Array, status: Array, p: Params,
     of a curve continued as plastic there (`models.likelihood.PLASTIC`): next to the
     drained KFS posterior, where loose specimens dilate to `rho_lp`, NUTS met it as a
     wall of divergences. `status` is the flagged points' (OK where the solver's own
-    failure came first). Returns the outputs, the crossing's fraction `s` of the interval
-    before `first`, and whether there is such a crossing.
+    failure came first). Returns the outputs, the crossing's time, and whether there is
+    such a crossing.
     """
     n = out["eps_a"].shape[0]
     k = jnp.clip(first, 1, n - 1)
@@ -530,4 +529,5 @@ def _held_at_crossing(out: dict, first: Array, status: Array, p: Params,
         x1 = jnp.where(jnp.isfinite(x[k]), x[k], x[k - 1])  # no inf * 0 in the gradient
         return jnp.where(tail, x[k - 1] + s * (x1 - x[k - 1]), x)
 
-    return {c: held(x) for c, x in out.items()}, s, at
+    ts = scene.times
+    return {c: held(x) for c, x in out.items()}, ts[k - 1] + s * (ts[k] - ts[k - 1]), at

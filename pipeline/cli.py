@@ -281,6 +281,9 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--budget-min", type=float, default=None,
                     help="sbc: start no replication after this many minutes (the same "
                          "command with the same --out resumes)")
+    bp.add_argument("--init", choices=["median", "map"], default="median",
+                    help="sbc: NUTS starts at the prior medians (plain NumPyro) or at the "
+                    "MAP point found as gsh infer finds it")
     bp.add_argument("--batch", type=int, default=256)
     bp.add_argument("--job", default=None, help="infer: job file (default: the bundled one)")
     bp.add_argument("--output", default=None, help="infer: output folder")

@@ -201,7 +201,7 @@ def test_free_packing_densities_admit_every_test_by_construction(tmp_path):
     assert float(centre["rho_cp"]) == pytest.approx(1620.0, rel=1e-12)  # registry default
     assert float(centre["rho_lp"]) == pytest.approx(1250.0, rel=1e-12)
     keys = latent_keys(prob)
-    x0 = prior_draws(prob, keys, 1, 0)[0]
+    x0 = prior_draws(prob.spec, keys, 1, 0)[0]
     pot = make_potential(prob.spec, prob.base, prob.groups, prob.obs)
 
     def f(x):

@@ -105,7 +105,7 @@ def test_job_init_for_a_registered_variant(tmp_path, model):
             assert job.priors[name]["scale"] == pytest.approx(spec.prior_scale)
     keys = latent_keys(prob)
     obj = Objective(make_potential(prob.spec, prob.base, prob.groups, prob.obs), keys)
-    centre = prior_draws(prob, keys, 1, 0)[0]  # the prior medians
+    centre = prior_draws(prob.spec, keys, 1, 0)[0]  # the prior medians
     assert np.isfinite(obj(centre)[0])
 
 
@@ -121,7 +121,7 @@ def test_job_init_gives_the_map_search_finite_starting_points(tmp_path):
     prob = build_problem(job)
     keys = latent_keys(prob)
     obj = Objective(make_potential(prob.spec, prob.base, prob.groups, prob.obs), keys)
-    starts = prior_draws(prob, keys, int(job.setting("map_starts")), job.seed)
+    starts = prior_draws(prob.spec, keys, int(job.setting("map_starts")), job.seed)
     values = np.array([obj(x)[0] for x in starts])
     assert np.isfinite(values).sum() >= 4  # the MAP search polishes the 4 best
 

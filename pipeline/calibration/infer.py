@@ -140,6 +140,14 @@ def scene_of_test(job: Job, t, base, spec):
     return scene, df, r
 
 
+@lru_cache(maxsize=8)
+def _value_and_grad(potential):
+    """The compiled value and gradient of a potential, shared by `Objective`s of it."""
+    import jax
+
+    return jax.jit(jax.value_and_grad(potential))
+
+
 class Objective:
     """The potential of a problem as a function of one vector (latent names in sorted
     order), with its gradient; one compiled `value_and_grad` serves Adam, the Newton
@@ -151,11 +159,10 @@ class Objective:
     free pool thread). The sampler differentiates the potential itself (README,
     "Calibration")."""
 
-    def __init__(self, potential, keys: list[str]):
-        import jax
-
+    def __init__(self, potential, keys: list[str], *args):
         self.keys = keys
-        self._vg = jax.jit(jax.value_and_grad(potential))
+        self.args = args  # the potential's other arguments (data), traced: one compilation
+        self._vg = _value_and_grad(potential)
         self.edges: list[str] = []  # coordinates where the last Hessian met a jump
 
     def latent(self, x: np.ndarray) -> dict:
@@ -164,7 +171,7 @@ class Objective:
         return {k: jnp.asarray(x[..., i]) for i, k in enumerate(self.keys)}
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-        v, g = self._vg(self.latent(x))
+        v, g = self._vg(self.latent(x), *self.args)
         return float(v), np.array([float(g[k]) for k in self.keys])
 
     def hessian(self, x: np.ndarray, h: float = 1e-5) -> np.ndarray:
@@ -202,12 +209,12 @@ def latent_keys(prob: Problem) -> list[str]:
     return sorted(latent_names(prob.spec, prob.groups))
 
 
-def prior_draws(prob: Problem, keys: list[str], n: int, seed: int) -> np.ndarray:
-    """The prior medians and `n - 1` prior draws as latent vectors (rows, `keys` order)."""
+def prior_draws(spec, keys: list[str], n: int, seed: int) -> np.ndarray:
+    """The prior medians and `n - 1` prior draws of the `ModelSpec` `spec` as latent
+    vectors (rows, `keys` order)."""
     from models.likelihood import noise_prior
 
     rng = np.random.default_rng(seed)
-    spec = prob.spec
     loc = {f"z_{k}": spec.priors[k].loc for k in spec.free}
     scale = {f"z_{k}": spec.priors[k].scale for k in spec.free}
     x = np.empty((n, len(keys)))
@@ -525,7 +532,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
         if progress:
             print(f"[{job.name}] MAP: prior screening, {map_steps} Adam steps and Newton from "
                   "the best starts", flush=True)
-        starts = prior_draws(prob, obj.keys, int(job.setting("map_starts")), job.seed)
+        starts = prior_draws(prob.spec, obj.keys, int(job.setting("map_starts")), job.seed)
         x_map, map_pot, H = find_map(obj, starts, map_steps)
         if not np.isfinite(map_pot):
             raise UserError(f"{job.path}: no finite posterior at any of {len(starts)} starting "

@@ -325,7 +325,7 @@ def failed_job(name: str, job, reason: str, dest: Path) -> dict:
     from pipeline.io import atomic_write
 
     prob = build_problem(job)
-    tab = failure_table(prob, prior_draws(prob, latent_keys(prob), 256, job.seed))
+    tab = failure_table(prob, prior_draws(prob.spec, latent_keys(prob), 256, job.seed))
     dest.mkdir(parents=True, exist_ok=True)
     atomic_write(dest / "prior_failures.csv", lambda t: tab.to_csv(t, index=False))
     return {"job": name, "model": job.model, "set": JOBS[name][0],

@@ -75,22 +75,39 @@ def simulate_truths(reps: int, seed: int, points: int = 21) -> dict[str, np.ndar
     return {k: np.asarray(v) for k, v in pred.items()}
 
 
+def _potential_of(spec, base, groups):
+    """The problem's potential with the observations as an argument (one compilation
+    for every replication)."""
+    from models.likelihood import make_potential
+
+    def potential(latent, data):
+        return make_potential(spec, base, groups, data)(latent)
+
+    return potential
+
+
 def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
             points: int = 21, log=print, on_replication=None, done: list[dict] = (),
-            budget_s: float = math.inf):
+            budget_s: float = math.inf, init: str = "median"):
     """The replications; returns (per-replication rows, summary rows, ranks by name).
     `on_replication(rows)` is called after each (e.g. to save what is done so far).
     `done`: rows of an earlier run with the same settings (its saved `sbc.csv`); their
     replications are kept, not run again, once their truths are checked to be these.
-    No replication is started after `budget_s` seconds: the rows are then those done."""
+    No replication is started after `budget_s` seconds: the rows are then those done.
+    `init`: where NUTS starts, the prior medians (`median`), or the MAP point found as
+    `gsh infer` finds it (`map`: 64 prior starts screened, Adam and Newton from the best
+    four, `infer.find_map`)."""
     import jax
     import jax.numpy as jnp
     from numpyro.infer import MCMC, NUTS, init_to_median
 
-    from models.likelihood import gsh_model
+    from models.likelihood import gsh_model, latent_names
+    from pipeline.calibration.infer import Objective, find_map, prior_draws
 
     spec, base, groups = problem(points)
     truths = simulate_truths(reps, seed, points)
+    keys = sorted(latent_names(spec, groups))
+    potential = _potential_of(spec, base, groups)
 
     def model(data):
         gsh_model(spec, base, groups, data)
@@ -109,11 +126,12 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
             continue
         if (i, names[0]) in earlier:
             kept = [earlier[(i, n)] for n in names]
-            if any(int(r["L"]) != L or not np.isclose(float(r["truth"]), float(truths[n][i]),
-                                                       rtol=1e-9)
+            if any(int(r["L"]) != L or r.get("init", "median") != init
+                   or not np.isclose(float(r["truth"]), float(truths[n][i]), rtol=1e-9)
                    for r, n in zip(kept, names, strict=True)):
-                raise ValueError(f"replication {i} of the earlier run has other truths or "
-                                 "another L: not the same settings (seed, reps, draws)")
+                raise ValueError(f"replication {i} of the earlier run has other truths, "
+                                 "another L or another --init: not the same settings "
+                                 "(seed, reps, draws, init)")
             rows.extend(kept)
             continue
         if time.perf_counter() - start > budget_s:
@@ -123,7 +141,12 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
         data = [{"q_kpa": jnp.asarray(truths["q_0"][i]),
                  "eps_v": jnp.asarray(truths["eps_v_0"][i])}]
         t0 = time.perf_counter()
-        mcmc.run(jax.random.PRNGKey(10_000 + i), data)
+        at = None
+        if init == "map":  # the latent coordinates are NumPyro's unconstrained ones
+            x, _, _ = find_map(Objective(potential, keys, data),
+                               prior_draws(spec, keys, 64, 10_000 + i), 100)
+            at = {k.removeprefix("log_"): jnp.asarray(v) for k, v in zip(keys, x, strict=True)}
+        mcmc.run(jax.random.PRNGKey(10_000 + i), data, init_params=at)
         post = jax.block_until_ready(mcmc.get_samples())  # dispatch is asynchronous
         wall = time.perf_counter() - t0
         div = int(np.sum(np.asarray(mcmc.get_extra_fields()["diverging"])))
@@ -131,7 +154,7 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
             d = np.asarray(post[n])[None, :L]
             t = np.array([float(truths[n][i])])
             rows.append({"rep": i, "param": n, "truth": float(t[0]),
-                         "rank": int(ranks(t, d)[0]), "L": L,
+                         "rank": int(ranks(t, d)[0]), "L": L, "init": init,
                          "in50": bool(covered(t, d, 0.5)[0]),
                          "in94": bool(covered(t, d, 0.94)[0]),
                          "divergences": div, "time_s": wall})
@@ -202,7 +225,8 @@ def run(args) -> int:
     reps = args.reps or (6 if quick else 50)
     warmup, samples, thin = (150, 150, 3) if quick else (300, 400, 4)
     print(f"gsh bench sbc: {reps} replications, drained triaxial, free {', '.join(FREE)} "
-          f"(+ noise scales), NUTS {warmup} + {samples} draws thinned by {thin}")
+          f"(+ noise scales), NUTS {warmup} + {samples} draws thinned by {thin}, from the "
+          + ("prior medians" if args.init == "median" else "MAP (as gsh infer)"))
     out = Path(args.out) if args.out else None
     done = []
     if out is not None and (out / "sbc.csv").is_file():  # an earlier run: resumed
@@ -220,7 +244,8 @@ def run(args) -> int:
     try:
         rows, summary, rank_arrays = run_sbc(
             reps, warmup, samples, thin, seed=args.seed, on_replication=save, done=done,
-            budget_s=60.0 * args.budget_min if args.budget_min is not None else math.inf)
+            budget_s=60.0 * args.budget_min if args.budget_min is not None else math.inf,
+            init=args.init)
     except ValueError as exc:
         from pipeline.io import UserError
 
