@@ -66,3 +66,25 @@ def test_small_gsh_sbc():
     with pytest.raises(ValueError, match="other truths"):
         sbc.run_sbc(reps=4, warmup=100, samples=100, thin=2, seed=3, done=other,
                     budget_s=0.0, **quiet)
+
+
+def test_map_start_is_numpyros_unconstrained_point():
+    """The pipeline's potential at a latent vector equals NumPyro's own potential energy
+    at the start handed to it (`numpyro_start`): names, the log of the noise scales and
+    its Jacobian agree, so `--init map` starts NUTS where the MAP search ended."""
+    from numpyro.infer.util import potential_energy
+
+    from models.likelihood import gsh_model, latent_names
+    from pipeline.calibration.infer import prior_draws
+
+    spec, base, groups = sbc.problem(11)
+    truths = sbc.simulate_truths(1, 0, 11)
+    data = [{"q_kpa": truths["q_0"][0], "eps_v": truths["eps_v_0"][0]}]
+    keys = sorted(latent_names(spec, groups))
+    for x in prior_draws(spec, keys, 3, 5):
+        ours = float(sbc._potential_of(spec, base, groups)(dict(zip(keys, x, strict=True)),
+                                                            data))
+        theirs = float(potential_energy(lambda d: gsh_model(spec, base, groups, d), (data,),
+                                        {}, sbc.numpyro_start(keys, x)))
+        assert np.isfinite(ours)
+        np.testing.assert_allclose(ours, theirs, rtol=1e-9)

@@ -86,6 +86,15 @@ def _potential_of(spec, base, groups):
     return potential
 
 
+def numpyro_start(keys: list[str], x: np.ndarray) -> dict:
+    """A latent vector of the pipeline (`keys`: `z_<name>`, `log_sigma_<channel>`) as
+    NumPyro's unconstrained sites (`init_params`): the noise scales' sites are
+    `sigma_<channel>`, unconstrained by their log."""
+    import jax.numpy as jnp
+
+    return {k.removeprefix("log_"): jnp.asarray(v) for k, v in zip(keys, x, strict=True)}
+
+
 def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
             points: int = 21, log=print, on_replication=None, done: list[dict] = (),
             budget_s: float = math.inf, init: str = "median"):
@@ -145,7 +154,7 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
         if init == "map":  # the latent coordinates are NumPyro's unconstrained ones
             x, _, _ = find_map(Objective(potential, keys, data),
                                prior_draws(spec, keys, 64, 10_000 + i), 100)
-            at = {k.removeprefix("log_"): jnp.asarray(v) for k, v in zip(keys, x, strict=True)}
+            at = numpyro_start(keys, x)
         mcmc.run(jax.random.PRNGKey(10_000 + i), data, init_params=at)
         post = jax.block_until_ready(mcmc.get_samples())  # dispatch is asynchronous
         wall = time.perf_counter() - t0
