@@ -146,3 +146,20 @@ def test_kfs_compact_table_says_how_a_job_failed():
                           "verdict": "failed: no finite posterior", "failed": "x"}])
     table = compact_table(rows, pd.DataFrame())
     assert list(table.verdict) == ["stuck sampler", "no finite posterior"]
+
+
+def test_short_answer_ranks_within_one_loo_unit():
+    from pipeline.studies.literature import short_answer
+
+    rows = pd.DataFrame({
+        "job": ["a", "b", "c"], "set": ["s"] * 3, "model": ["new", "old", "newer"],
+        "verdict": ["fail"] * 3, "stress_rel_rmse_fit_median": [0.05, 0.5, 0.07],
+        "stress_rel_rmse_heldout_median": [0.06, 0.6, 0.09], "tests_failed_heldout": [0] * 3})
+    cmp = pd.DataFrame({"set": ["s"] * 3, "model": ["new", "old", "newer"],
+                        "rank": [0, 0, 1], "elpd_diff": [0.0, 0.0, -12.0],
+                        "dse": [0.0, float("nan"), 4.0], "loo_unit": ["test", "point", "test"]})
+    line = short_answer(rows, cmp)[1]
+    # the earlier version's point-wise LOO (rank 0 of its own unit) is not the runner-up
+    assert "<b>new</b> over newer by 12 +- 4" in line and "old" not in line
+    alone = short_answer(rows[rows.model != "newer"], cmp[cmp.model != "newer"])[1]
+    assert "only run with whole-test LOO" in alone and "5 %" in alone

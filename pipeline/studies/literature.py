@@ -457,12 +457,22 @@ def short_answer(rows: pd.DataFrame, cmp: pd.DataFrame) -> list[str]:
              + ("." if len(ok) else ": no result here is a converged posterior; the numbers "
                 "below describe where the chains were, not a fit to trust.")]
     for set_name, g in cmp.groupby("set", sort=False) if len(cmp) else []:
+        # ranks are within one LOO unit: whole-test LOO where a run of this version has
+        # it, point-wise (earlier versions) apart; never compared across
+        if "loo_unit" in g and (g.loo_unit == "test").any():
+            g = g[g.loo_unit == "test"]
         g = g.sort_values("rank")
-        best, other = g.iloc[0], g.iloc[1]
+        best = g.iloc[0]
         r = rows[(rows.set == set_name) & (rows.model == best.model)].iloc[0]
+        if len(g) > 1:
+            other = g.iloc[1]
+            pref = (f"LOO prefers <b>{best.model}</b> over {other.model} by "
+                    f"{_fmt(abs(other.elpd_diff), '.0f')} +- {_fmt(other.dse, '.0f')} (elpd)")
+        else:
+            pref = (f"<b>{best.model}</b> is the only run with whole-test LOO (the others "
+                    "are of earlier versions: not ranked against it)")
         lines.append(
-            f"{set_name}: LOO prefers <b>{best.model}</b> over {other.model} by "
-            f"{_fmt(abs(other.elpd_diff), '.0f')} +- {_fmt(other.dse, '.0f')} (elpd); its median q "
+            f"{set_name}: {pref}; its median q "
             f"RMSE is {_fmt(100 * r.stress_rel_rmse_fit_median, '.0f')} % of the peak "
             f"measured q on fitted tests and "
             f"{_fmt(100 * r.stress_rel_rmse_heldout_median, '.0f')} % on held-out ones"
