@@ -58,7 +58,10 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # at 0.95 none, ESS 286 in 900 draws per chain
           "kfs-drained-hardening": {"warmup": 300, "samples": 1500, "target_accept": 0.95},
           # the oedometer set's best variant: ESS 106, r-hat 1.019, no divergence at 300 + 300
-          "kfs-oedometer-hardening": {"warmup": 300, "samples": 1500}}
+          "kfs-oedometer-hardening": {"warmup": 300, "samples": 1500},
+          # the compression-only undrained set's: r-hat 1.13, 78 divergences at 300 + 300;
+          # the settings that sampled undrained-both lode_hardening to 1 divergence
+          "kfs-undrained-hardening": {"warmup": 600, "samples": 1500, "target_accept": 0.99}}
 # not longer: kfs-joint-hardening at 300 + 900 and target_accept 0.95 ran 165 leapfrog steps
 # per transition in its warmup (1357 s for the first 225 iterations, beside an SBC run):
 # about 2 h for the job on 2 cores; it runs at the default settings
