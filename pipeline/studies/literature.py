@@ -57,8 +57,9 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # 23 divergences at 0.8, at the narrow end of the alpha1-k_c ridge (not a wall);
           # at 0.95 none, ESS 286 in 900 draws per chain
           "kfs-drained-hardening": {"warmup": 300, "samples": 1500, "target_accept": 0.95},
-          # the oedometer set's best variant: ESS 106, r-hat 1.019, no divergence at 300 + 300
-          "kfs-oedometer-hardening": {"warmup": 300, "samples": 1500},
+          # the oedometer set's best variant: ESS 106, r-hat 1.019 at 300 + 300; ESS 310 (c_h),
+          # 3 divergences at 300 + 1500
+          "kfs-oedometer-hardening": {"warmup": 300, "samples": 3000, "target_accept": 0.95},
           # the compression-only undrained set's: r-hat 1.13, 78 divergences at 300 + 300;
           # the settings that sampled undrained-both lode_hardening to 1 divergence
           "kfs-undrained-hardening": {"warmup": 600, "samples": 1500, "target_accept": 0.99}}
