@@ -58,8 +58,9 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # at 0.95 none, ESS 286 in 900 draws per chain
           "kfs-drained-hardening": {"warmup": 300, "samples": 1500, "target_accept": 0.95},
           # the oedometer set's best variant: ESS 106, r-hat 1.019 at 300 + 300; ESS 310 (c_h),
-          # 3 divergences at 300 + 1500
-          "kfs-oedometer-hardening": {"warmup": 300, "samples": 3000, "target_accept": 0.95},
+          # 3 divergences at 300 + 1500; 1 divergence at 300 + 3000 and 0.95, the chains'
+          # step sizes 3x apart (an adaptation too short)
+          "kfs-oedometer-hardening": {"warmup": 1000, "samples": 3000, "target_accept": 0.95},
           # the compression-only undrained set's: r-hat 1.13, 78 divergences at 300 + 300;
           # the settings that sampled undrained-both lode_hardening to 1 divergence
           "kfs-undrained-hardening": {"warmup": 600, "samples": 1500, "target_accept": 0.99}}
