@@ -14,19 +14,26 @@ RHAT_MAX = 1.01
 ESS_MIN = 400
 
 
-def verdict(rhat_max: float, ess_bulk_min: float, divergences: int, n_failed: int) -> dict:
-    """Pass when max r-hat <= 1.01, min bulk ESS >= 400 and no divergences."""
+def verdict(rhat_max: float, ess_bulk_min: float, divergences: int, n_failed: int,
+            by_quantity: tuple[dict[str, float], dict[str, float]] | None = None) -> dict:
+    """Pass when max r-hat <= 1.01, min bulk ESS >= 400 and no divergences. With
+    `by_quantity` (bulk ESS and r-hat per sampled quantity), a verdict failed on r-hat or
+    ESS names the quantities slowest to mix (`slowest`)."""
     failed = []
+    mixing = not (rhat_max <= RHAT_MAX and ess_bulk_min >= ESS_MIN)
     if not rhat_max <= RHAT_MAX:
         failed.append(f"max r_hat {rhat_max:.3f} > {RHAT_MAX}")
     if not ess_bulk_min >= ESS_MIN:
         failed.append(f"min ess_bulk {ess_bulk_min:.0f} < {ESS_MIN}")
     if divergences > 0:
         failed.append(f"{divergences} divergent transitions")
-    return {"verdict": "pass" if not failed else "fail", "failed": failed,
-            "rhat_max": rhat_max, "ess_bulk_min": ess_bulk_min, "divergences": divergences,
-            "failed_solves_in_draws": n_failed,
-            "thresholds": {"rhat_max": RHAT_MAX, "ess_bulk_min": ESS_MIN, "divergences": 0}}
+    out = {"verdict": "pass" if not failed else "fail", "failed": failed,
+           "rhat_max": rhat_max, "ess_bulk_min": ess_bulk_min, "divergences": divergences,
+           "failed_solves_in_draws": n_failed,
+           "thresholds": {"rhat_max": RHAT_MAX, "ess_bulk_min": ESS_MIN, "divergences": 0}}
+    if mixing and by_quantity is not None:
+        out["slowest"] = slowest(*by_quantity)
+    return out
 
 
 def slowest(ess_bulk: dict[str, float], r_hat: dict[str, float], k: int = 3) -> list[dict]:

@@ -13,14 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import __version__
-from pipeline.calibration.diagnostics import (
-    ESS_MIN,
-    RHAT_MAX,
-    slowest,
-    slowest_text,
-    verdict,
-    write_json,
-)
+from pipeline.calibration.diagnostics import slowest_text, verdict, write_json
 from pipeline.io import atomic_write, shown_path
 
 
@@ -133,9 +126,8 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
     div = int(np.sum(dt.sample_stats["diverging"].values))
     n_failed = int(np.sum(dt.sample_stats["failed_solves"].values))
     bfmi = np.atleast_1d(np.asarray(az.bfmi(dt)["energy"].values, float)).tolist()
-    diag = verdict(rhat, ess, div, n_failed)
-    if not (rhat <= RHAT_MAX and ess >= ESS_MIN):
-        diag["slowest"] = slowest(summ["ess_bulk"].to_dict(), summ["r_hat"].to_dict())
+    diag = verdict(rhat, ess, div, n_failed,
+                   by_quantity=(summ["ess_bulk"].to_dict(), summ["r_hat"].to_dict()))
     diag["bfmi_per_chain"] = bfmi
     if min(bfmi) < 0.3:
         diag["warnings"] = [f"low BFMI {min(bfmi):.2f} (< 0.3)"]
