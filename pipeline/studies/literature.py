@@ -473,9 +473,11 @@ def short_answer(rows: pd.DataFrame, cmp: pd.DataFrame) -> list[str]:
             other = g.iloc[1]
             pref = (f"LOO prefers <b>{best.model}</b> over {other.model} by "
                     f"{_fmt(abs(other.elpd_diff), '.0f')} +- {_fmt(other.dse, '.0f')} (elpd)")
-        else:
+        elif len(cmp[cmp.set == set_name]) > 1:
             pref = (f"<b>{best.model}</b> is the only run with whole-test LOO (the others "
                     "are of earlier versions: not ranked against it)")
+        else:
+            pref = f"<b>{best.model}</b> is the only run of the set"
         lines.append(
             f"{set_name}: {pref}; its median q "
             f"RMSE is {_fmt(100 * r.stress_rel_rmse_fit_median, '.0f')} % of the peak "
