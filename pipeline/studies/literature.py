@@ -52,7 +52,7 @@ SAMPLER = {"chains": 2, "warmup": 300, "samples": 300, "seed": 0}
 # tails at 600 + 1500 and target_accept 0.95 (r-hat 1.006, ESS 729). Drained alpha1 with
 # loose packing held as plastic: r-hat 1.022, ESS 184, no divergence at 300 + 300 in 405 s
 LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
-                                                "target_accept": 0.99},
+                                                "target_accept": 0.995},
           "kfs-drained-alpha1": {"warmup": 300, "samples": 900},
           # 23 divergences at 0.8, at the narrow end of the alpha1-k_c ridge (not a wall);
           # at 0.95 none, ESS 286 in 900 draws per chain
@@ -60,7 +60,7 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # the oedometer set's best variant: ESS 106, r-hat 1.019 at 300 + 300; ESS 310 (c_h),
           # 3 divergences at 300 + 1500; 1 divergence at 300 + 3000 and 0.95, the chains'
           # step sizes 3x apart (an adaptation too short)
-          "kfs-oedometer-hardening": {"warmup": 1000, "samples": 3000, "target_accept": 0.95},
+          "kfs-oedometer-hardening": {"warmup": 1000, "samples": 3000, "target_accept": 0.99},
           # the compression-only undrained set's: r-hat 1.13, 78 divergences at 300 + 300;
           # the settings that sampled undrained-both lode_hardening to 1 divergence
           "kfs-undrained-hardening": {"warmup": 600, "samples": 1500, "target_accept": 0.99}}
