@@ -284,6 +284,10 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--init", choices=["median", "map"], default="median",
                     help="sbc: NUTS starts at the prior medians (plain NumPyro) or at the "
                     "MAP point found as gsh infer finds it")
+    bp.add_argument("--exact", action="store_true",
+                    help="sbc: each posterior by quadrature on a grid instead of NUTS (the "
+                    "likelihood's calibration, no sampler; compare with a NUTS run of the "
+                    "same --seed)")
     bp.add_argument("--batch", type=int, default=256)
     bp.add_argument("--job", default=None, help="infer: job file (default: the bundled one)")
     bp.add_argument("--output", default=None, help="infer: output folder")

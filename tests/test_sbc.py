@@ -88,3 +88,85 @@ def test_map_start_is_numpyros_unconstrained_point():
                                         {}, sbc.numpyro_start(keys, x)))
         assert np.isfinite(ours)
         np.testing.assert_allclose(ours, theirs, rtol=1e-9)
+
+
+def test_exact_quantiles_where_the_curves_carry_no_parameter():
+    """Curves that do not depend on the parameters: each parameter's posterior is its
+    prior (a normal distribution function at the truth), and the noise scale's is the
+    half-normal prior times the Gaussian likelihood of the observations about 0, here
+    integrated by `scipy.integrate.quad`, not on a grid."""
+    from scipy.integrate import quad
+    from scipy.stats import norm
+
+    from models.likelihood import latent_names
+
+    spec, base, groups = sbc.problem(11)
+    keys = sorted(latent_names(spec, groups))
+    rng = np.random.default_rng(4)
+    obs_q, obs_v = rng.normal(0, 3.0, 11), rng.normal(0, 2e-3, 11)
+    data = [{"q_kpa": obs_q[None], "eps_v": obs_v[None]}]
+    x_map = np.zeros(len(keys))
+    cov = np.eye(len(keys))
+    for n in spec.free:
+        j = keys.index(f"z_{n}")
+        x_map[j], cov[j, j] = spec.priors[n].loc, spec.priors[n].scale ** 2
+
+    def flat(x, y):  # (grid points, 1 test, 11 points), all valid
+        zeros = np.zeros((len(x), 1, 11))
+        return {"q": zeros, "eps_v": zeros}, np.ones((len(x), 1, 11), bool)
+
+    a, b = spec.free
+    truth = {f"z_{a}": spec.priors[a].loc + 0.7 * spec.priors[a].scale,
+             f"z_{b}": spec.priors[b].loc - 1.3 * spec.priors[b].scale,
+             "sigma_q": 2.5, "sigma_v": 3e-3}
+    u = sbc.exact_quantiles(spec, base, groups, data, truth, x_map, cov, keys, batch=flat)
+    # a 61-point grid over +-8 sd (cells of 0.27 sd), midpoint rule: ~1e-3 in the cdf
+    assert u[a] == pytest.approx(norm.cdf(0.7), abs=0.01)
+    assert u[b] == pytest.approx(norm.cdf(-1.3), abs=0.01)
+
+    def noise_cdf(obs, s0, t):
+        dens = lambda s: s ** -obs.size * np.exp(-np.sum(obs ** 2) / (2 * s * s)  # noqa: E731
+                                                 - s * s / (2 * s0 * s0))
+        top = 40 * s0
+        return quad(dens, 1e-9 * s0, t, limit=200)[0] / quad(dens, 1e-9 * s0, top,
+                                                              limit=200)[0]
+
+    assert u["sigma_q"] == pytest.approx(noise_cdf(obs_q, sbc.SIGMA_Q_KPA, 2.5), abs=2e-3)
+    assert u["sigma_v"] == pytest.approx(noise_cdf(obs_v, sbc.SIGMA_V, 3e-3), abs=2e-3)
+    assert u["edge_mass"] < 1e-10
+
+
+@pytest.mark.slow
+def test_exact_quantiles_agree_with_nuts():
+    """One replication of the SBC problem: NUTS's posterior (2000 draws from the MAP)
+    puts the truth at the quantiles the quadrature gives, within their Monte Carlo
+    error."""
+    import jax
+    import jax.numpy as jnp
+    from numpyro.infer import MCMC, NUTS, init_to_median
+
+    from models.likelihood import gsh_model, latent_names
+    from pipeline.calibration.infer import Objective, find_map, prior_draws
+
+    spec, base, groups = sbc.problem(21)
+    truths = sbc.simulate_truths(100, 0, 21)
+    i = 62  # a truth in the tail of its posterior's sigma_q (0.96): a sharp comparison
+    keys = sorted(latent_names(spec, groups))
+    data = [{"q_kpa": jnp.asarray(truths["q_0"][i]),
+             "eps_v": jnp.asarray(truths["eps_v_0"][i])}]
+    obj = Objective(sbc._potential_of(spec, base, groups), keys, data)
+    x, _, _ = find_map(obj, prior_draws(spec, keys, 64, 10_000 + i), 100)
+    truth = {**{f"z_{n}": float(truths[f"z_{n}"][i]) for n in sbc.FREE},
+             "sigma_q": float(truths["sigma_q"][i]), "sigma_v": float(truths["sigma_v"][i])}
+    u = sbc.exact_quantiles(spec, base, groups, data, truth, x,
+                            np.linalg.inv(obj.hessian(x)), keys)
+    mcmc = MCMC(NUTS(lambda d: gsh_model(spec, base, groups, d), target_accept_prob=0.9,
+                     init_strategy=init_to_median),
+                num_warmup=300, num_samples=2000, progress_bar=False, jit_model_args=True)
+    mcmc.run(jax.random.PRNGKey(10_000 + i), data, init_params=sbc.numpyro_start(keys, x))
+    post = mcmc.get_samples()
+    for n in (*sbc.FREE, "sigma_q", "sigma_v"):
+        draws = np.asarray(post[f"z_{n}"] if n in sbc.FREE else post[n])
+        # ESS of several hundred: the quantile's Monte Carlo sd is below 0.02
+        assert np.mean(draws < truth[f"z_{n}" if n in sbc.FREE else n]) == pytest.approx(
+            u[n], abs=0.05), n

@@ -175,6 +175,120 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
     return rows, summary, rank_arrays
 
 
+def exact_quantiles(spec, base, groups, data: list[dict], truth: dict, x_map: np.ndarray,
+                    cov: np.ndarray, keys: list[str], n_grid: int = 61, width: float = 8.0,
+                    batch=None) -> dict:
+    """The posterior distribution function at `truth` of each of the SBC problem's
+    parameters, by quadrature, not by sampling: the two free parameters' sampling
+    coordinates on an `n_grid` x `n_grid` grid of +-`width` Laplace standard deviations
+    (`cov`, in the latent `keys`) around `x_map`, each channel's noise scale marginalised
+    on a log grid (3000 points, its half-normal prior), prior and likelihood those of
+    `gsh_model` with Gaussian noise of absolute scale. Also `edge_mass`: the posterior
+    mass on the grid's border (large: the grid is too narrow). `batch`: the compiled
+    curves of a vector of grid points (`exact_batch`)."""
+    from scipy.special import logsumexp
+
+    from models.likelihood import CHANNELS, OBSERVED, noise_prior
+
+    a, b = (f"z_{n}" for n in spec.free)
+    axes = []
+    for k in (a, b):
+        j = keys.index(k)
+        s = math.sqrt(max(float(cov[j, j]), 1e-24))
+        axes.append(np.linspace(x_map[j] - width * s, x_map[j] + width * s, n_grid))
+    ga, gb = np.meshgrid(*axes, indexing="ij")
+    pred, valid = (batch or exact_batch(spec, base, groups))(ga.ravel(), gb.ravel())
+    valid = np.asarray(valid)[:, 0]
+    log_w = np.where(valid.all(axis=1), 0.0, -np.inf)  # a failed curve: -inf, as gsh_model
+    for k, g in ((a, ga), (b, gb)):
+        n = k[2:]
+        log_w = log_w - 0.5 * ((g.ravel() - spec.priors[n].loc) / spec.priors[n].scale) ** 2
+    kind = groups[0][0].kind
+    per_noise = {}  # log p(channel | theta, sigma) on the sigma grid, per grid point
+    for c in OBSERVED[kind]:
+        ch = CHANNELS[c]
+        obs = np.asarray(data[0][ch.column])[0]
+        rss = np.sum((obs - np.asarray(pred[c])[:, 0]) ** 2, axis=1)
+        s0 = noise_prior(spec, ch.sigma)
+        sig = np.geomspace(s0 * 1e-4, s0 * 12.0, 3000)
+        n_pts = obs.size
+        # the log grid's measure d sigma = sigma d log sigma, and the half-normal prior
+        per_noise[ch.sigma] = (sig, -n_pts * np.log(sig)[None] - rss[:, None] / (
+            2 * sig[None] ** 2) - sig[None] ** 2 / (2 * s0 ** 2) + np.log(sig)[None])
+    marg = {s: logsumexp(L, axis=1) for s, (_, L) in per_noise.items()}
+    log_theta = log_w + sum(marg.values())
+    w = np.exp(log_theta - np.max(log_theta)).reshape(n_grid, n_grid)
+
+    def cdf_at(x: np.ndarray, log_dens: np.ndarray, t: float) -> float:
+        d = np.exp(log_dens - np.max(log_dens))
+        # midpoint rule: at node k, the cells below it and half of its own (a plain
+        # cumulative sum counts the whole cell: half a cell's mass too much, 0.04 here)
+        return float(np.interp(t, x, (np.cumsum(d) - d / 2) / np.sum(d)))
+
+    out = {spec.free[0]: cdf_at(axes[0], np.log(w.sum(axis=1) + 1e-300), truth[a]),
+           spec.free[1]: cdf_at(axes[1], np.log(w.sum(axis=0) + 1e-300), truth[b])}
+    for s, (sig, L) in per_noise.items():
+        rest = log_theta - marg[s]
+        out[s] = cdf_at(sig, logsumexp(L + rest[:, None], axis=0), truth[s])
+    border = w[[0, -1], :].sum() + w[1:-1, [0, -1]].sum()
+    out["edge_mass"] = float(border / w.sum())
+    return out
+
+
+def exact_batch(spec, base, groups):
+    """The compiled curves (`likelihood.curves`) of a vector of the two free parameters'
+    sampling coordinates."""
+    import jax
+
+    from models.likelihood import curves
+
+    a, b = (f"z_{n}" for n in spec.free)
+    return jax.jit(jax.vmap(lambda x, y: curves(spec, base, groups, {a: x, b: y})[0]))
+
+
+def run_exact(reps: int, seed: int = 0, points: int = 21, log=print, L: int = 99):
+    """The SBC with each posterior computed by quadrature (`exact_quantiles`) instead of
+    NUTS: a check of the likelihood's calibration that no sampler enters, and, beside a
+    NUTS run of the same seed, of NUTS. Rows as `run_sbc`'s (`init` "exact"; the rank is
+    the distribution function at the truth times `L + 1`, floored)."""
+    import jax.numpy as jnp
+
+    from models.likelihood import latent_names
+    from pipeline.calibration.infer import Objective, find_map, prior_draws
+
+    spec, base, groups = problem(points)
+    truths = simulate_truths(reps, seed, points)
+    keys = sorted(latent_names(spec, groups))
+    potential = _potential_of(spec, base, groups)
+    batch = exact_batch(spec, base, groups)
+    names = [*FREE, "sigma_q", "sigma_v"]
+    rows, skipped = [], 0
+    for i in range(reps):
+        if int(truths["n_failed"][i]) > 0:
+            skipped += 1
+            continue
+        t0 = time.perf_counter()
+        data = [{"q_kpa": jnp.asarray(truths["q_0"][i]),
+                 "eps_v": jnp.asarray(truths["eps_v_0"][i])}]
+        obj = Objective(potential, keys, data)
+        x, _, _ = find_map(obj, prior_draws(spec, keys, 64, 10_000 + i), 100)
+        cov = np.linalg.inv(obj.hessian(x))
+        truth = {**{f"z_{n}": float(truths[f"z_{n}"][i]) for n in FREE},
+                 **{n: float(truths[n][i]) for n in ("sigma_q", "sigma_v")}}
+        u = exact_quantiles(spec, base, groups, data, truth, x, cov, keys, batch=batch)
+        wall = time.perf_counter() - t0
+        for n in names:
+            rows.append({"rep": i, "param": n, "truth": float(truths[n][i]),
+                         "rank": min(int(u[n] * (L + 1)), L), "L": L, "init": "exact",
+                         "quantile": u[n], "in50": bool(0.25 <= u[n] <= 0.75),
+                         "in94": bool(0.03 <= u[n] <= 0.97), "divergences": 0,
+                         "edge_mass": u["edge_mass"], "time_s": wall})
+        log(f"  replication {i + 1}/{reps}: {wall:4.1f} s, posterior quantile of the truth "
+            + ", ".join(f"{n} {u[n]:.3f}" for n in names), flush=True)
+    summary, rank_arrays = summarize(rows, skipped)
+    return rows, summary, rank_arrays
+
+
 def summarize(rows: list[dict], skipped: int = 0) -> tuple[list[dict], dict]:
     """Coverage and rank uniformity per parameter from the per-replication rows (also
     usable on a saved `sbc.csv` of an unfinished run)."""
@@ -228,15 +342,16 @@ def plot_ranks(rank_arrays: dict, L: int, path: Path) -> None:
 def run(args) -> int:
     import pandas as pd
 
-    from pipeline.io import atomic_write
 
     quick = args.quick
     reps = args.reps or (6 if quick else 50)
+    out = Path(args.out) if args.out else None
+    if getattr(args, "exact", False):
+        return _run_exact(args, reps, out)
     warmup, samples, thin = (150, 150, 3) if quick else (300, 400, 4)
     print(f"gsh bench sbc: {reps} replications, drained triaxial, free {', '.join(FREE)} "
           f"(+ noise scales), NUTS {warmup} + {samples} draws thinned by {thin}, from the "
           + ("prior medians" if args.init == "median" else "MAP (as gsh infer)"))
-    out = Path(args.out) if args.out else None
     done = []
     if out is not None and (out / "sbc.csv").is_file():  # an earlier run: resumed
         done = pd.read_csv(out / "sbc.csv").to_dict("records")
@@ -244,10 +359,7 @@ def run(args) -> int:
               "are kept")
 
     def save(rows):  # after every replication: a long run that stops keeps its ranks
-        if out is not None:
-            out.mkdir(parents=True, exist_ok=True)
-            df = pd.DataFrame(rows)
-            atomic_write(out / "sbc.csv", lambda tmp: df.to_csv(tmp, index=False))
+        _save_rows(out, rows)
 
     t0 = time.perf_counter()
     try:
@@ -259,15 +371,50 @@ def run(args) -> int:
         from pipeline.io import UserError
 
         raise UserError(f"{out}/sbc.csv: {exc}; use another --out") from None
+    _report(out, rows, summary, rank_arrays, samples // thin - 1, time.perf_counter() - t0)
+    return 0
+
+
+def _run_exact(args, reps: int, out: Path | None) -> int:
+    print(f"gsh bench sbc --exact: {reps} replications, drained triaxial, free "
+          f"{', '.join(FREE)} (+ noise scales), each posterior by quadrature (no NUTS)")
+    t0 = time.perf_counter()
+    rows, summary, rank_arrays = run_exact(reps, seed=args.seed)
+    _report(out, rows, summary, rank_arrays, int(rows[0]["L"]) if rows else 99,
+            time.perf_counter() - t0)
+    if rows:
+        print(f"  largest posterior mass on a grid's border: "
+              f"{max(r['edge_mass'] for r in rows):.1e}")
+    return 0
+
+
+def _save_rows(out: Path | None, rows: list[dict]) -> None:
+    import pandas as pd
+
+    from pipeline.io import atomic_write
+
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        df = pd.DataFrame(rows)
+        atomic_write(out / "sbc.csv", lambda tmp: df.to_csv(tmp, index=False))
+
+
+def _report(out: Path | None, rows: list[dict], summary: list[dict], rank_arrays: dict,
+            L: int, seconds: float) -> None:
+    """Print the coverage and uniformity lines; write `sbc.csv`, `sbc_summary.csv` and
+    `sbc_ranks.png` to `out`."""
+    import pandas as pd
+
+    from pipeline.io import atomic_write
+
     s = pd.DataFrame(summary)
-    print(f"  done in {time.perf_counter() - t0:.0f} s")
+    print(f"  done in {seconds:.0f} s")
     for _, r in s.iterrows():
         print(f"  {r.param:8s} coverage 50 % {r.coverage50:.2f}, 94 % {r.coverage94:.2f} "
               f"({r.replications} replications); rank uniformity p = {r.uniformity_p:.3g} "
               f"({r.rank_bins} bins)")
     if out is not None:
-        save(rows)
+        _save_rows(out, rows)
         atomic_write(out / "sbc_summary.csv", lambda tmp: s.to_csv(tmp, index=False))
-        plot_ranks(rank_arrays, samples // thin - 1, out / "sbc_ranks.png")
+        plot_ranks(rank_arrays, L, out / "sbc_ranks.png")
         print(f"  wrote sbc.csv, sbc_summary.csv, sbc_ranks.png to {out}/")
-    return 0
