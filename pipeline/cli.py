@@ -284,6 +284,10 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--init", choices=["median", "map"], default="median",
                     help="sbc: NUTS starts at the prior medians (plain NumPyro) or at the "
                     "MAP point found as gsh infer finds it")
+    bp.add_argument("--draws", type=int, default=None,
+                    help="sbc: NUTS draws per replication (default 400, quick 150)")
+    bp.add_argument("--thin", type=int, default=None,
+                    help="sbc: keep every this many draws for the ranks (default 4, quick 3)")
     bp.add_argument("--exact", action="store_true",
                     help="sbc: each posterior by quadrature on a grid instead of NUTS (the "
                     "likelihood's calibration, no sampler; compare with a NUTS run of the "

@@ -136,11 +136,12 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
         if (i, names[0]) in earlier:
             kept = [earlier[(i, n)] for n in names]
             if any(int(r["L"]) != L or r.get("init", "median") != init
+                   or int(r.get("thin", 4)) != thin
                    or not np.isclose(float(r["truth"]), float(truths[n][i]), rtol=1e-9)
                    for r, n in zip(kept, names, strict=True)):
                 raise ValueError(f"replication {i} of the earlier run has other truths, "
-                                 "another L or another --init: not the same settings "
-                                 "(seed, reps, draws, init)")
+                                 "another L, --thin or --init: not the same settings "
+                                 "(seed, reps, draws, thin, init)")
             rows.extend(kept)
             continue
         if time.perf_counter() - start > budget_s:
@@ -163,7 +164,7 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
             d = np.asarray(post[n])[None, :L]
             t = np.array([float(truths[n][i])])
             rows.append({"rep": i, "param": n, "truth": float(t[0]),
-                         "rank": int(ranks(t, d)[0]), "L": L, "init": init,
+                         "rank": int(ranks(t, d)[0]), "L": L, "init": init, "thin": thin,
                          "in50": bool(covered(t, d, 0.5)[0]),
                          "in94": bool(covered(t, d, 0.94)[0]),
                          "divergences": div, "time_s": wall})
@@ -284,7 +285,10 @@ def run_exact(reps: int, seed: int = 0, points: int = 21, log=print, L: int = 99
                          "in94": bool(0.03 <= u[n] <= 0.97), "divergences": 0,
                          "edge_mass": u["edge_mass"], "time_s": wall})
         log(f"  replication {i + 1}/{reps}: {wall:4.1f} s, posterior quantile of the truth "
-            + ", ".join(f"{n} {u[n]:.3f}" for n in names), flush=True)
+            + ", ".join(f"{n} {u[n]:.3f}" for n in names)
+            + (f"; {u['edge_mass']:.1e} of the mass on the grid's border (the Laplace "
+               "width is too narrow: these quantiles are approximate)"
+               if u["edge_mass"] > 1e-3 else ""), flush=True)
     summary, rank_arrays = summarize(rows, skipped)
     return rows, summary, rank_arrays
 
@@ -349,6 +353,12 @@ def run(args) -> int:
     if getattr(args, "exact", False):
         return _run_exact(args, reps, out)
     warmup, samples, thin = (150, 150, 3) if quick else (300, 400, 4)
+    thin = getattr(args, "thin", None) or thin
+    samples = getattr(args, "draws", None) or samples
+    if samples % thin:
+        from pipeline.io import UserError
+
+        raise UserError(f"--draws {samples} is not a multiple of --thin {thin}")
     print(f"gsh bench sbc: {reps} replications, drained triaxial, free {', '.join(FREE)} "
           f"(+ noise scales), NUTS {warmup} + {samples} draws thinned by {thin}, from the "
           + ("prior medians" if args.init == "median" else "MAP (as gsh infer)"))
