@@ -136,3 +136,10 @@ def test_cli_lets_xla_see_every_core():
                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, check=True)
     devices, cores = map(int, out.stdout.split())
     assert devices == cores
+
+
+def test_sbc_draws_not_a_multiple_of_thin_is_refused(tmp_path, capsys):
+    rc = main(["bench", "sbc", "--draws", "401", "--thin", "4", "--out", str(tmp_path / "s")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--draws 401 is not a multiple of --thin 4" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "s").exists()
