@@ -213,10 +213,11 @@ def exact_quantiles(spec, base, groups, data: list[dict], truth: dict, x_map: np
         s0 = noise_prior(spec, ch.sigma)
         sig = np.geomspace(s0 * 1e-4, s0 * 12.0, 3000)
         n_pts = obs.size
-        # the log grid's measure d sigma = sigma d log sigma, and the half-normal prior
+        # Gaussian likelihood, half-normal prior, and the log grid's d sigma = sigma d log
+        # sigma (the grid is even in log sigma)
         per_noise[ch.sigma] = (sig, -n_pts * np.log(sig)[None] - rss[:, None] / (
             2 * sig[None] ** 2) - sig[None] ** 2 / (2 * s0 ** 2) + np.log(sig)[None])
-    marg = {s: logsumexp(L, axis=1) for s, (_, L) in per_noise.items()}
+    marg = {s: logsumexp(logl, axis=1) for s, (_, logl) in per_noise.items()}
     log_theta = log_w + sum(marg.values())
     w = np.exp(log_theta - np.max(log_theta)).reshape(n_grid, n_grid)
 
@@ -228,9 +229,9 @@ def exact_quantiles(spec, base, groups, data: list[dict], truth: dict, x_map: np
 
     out = {spec.free[0]: cdf_at(axes[0], np.log(w.sum(axis=1) + 1e-300), truth[a]),
            spec.free[1]: cdf_at(axes[1], np.log(w.sum(axis=0) + 1e-300), truth[b])}
-    for s, (sig, L) in per_noise.items():
-        rest = log_theta - marg[s]
-        out[s] = cdf_at(sig, logsumexp(L + rest[:, None], axis=0), truth[s])
+    for s, (sig, logl) in per_noise.items():
+        rest = log_theta - marg[s]  # prior and the other channels, per grid point
+        out[s] = cdf_at(sig, logsumexp(logl + rest[:, None], axis=0), truth[s])
     border = w[[0, -1], :].sum() + w[1:-1, [0, -1]].sum()
     out["edge_mass"] = float(border / w.sum())
     return out
@@ -345,7 +346,6 @@ def plot_ranks(rank_arrays: dict, L: int, path: Path) -> None:
 
 def run(args) -> int:
     import pandas as pd
-
 
     quick = args.quick
     reps = args.reps or (6 if quick else 50)
