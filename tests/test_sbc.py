@@ -22,8 +22,19 @@ def test_rank_statistics_on_an_exact_posterior():
     r = sbc.ranks(theta, draws)
     assert r.min() >= 0 and r.max() <= 99
     assert sbc.uniformity_pvalue(r, 99, 10) > 1e-3
-    assert 0.90 <= np.mean(sbc.covered(theta, draws, 0.94)) <= 0.97
+    assert 0.91 <= np.mean(sbc.covered(theta, draws, 0.94)) <= 0.97
     assert 0.44 <= np.mean(sbc.covered(theta, draws, 0.5)) <= 0.56
+
+
+def test_coverage_by_rank_is_exact_where_the_quantile_interval_is_not():
+    """20000 replications of an exact posterior: the rank-based 94 % coverage is 0.94
+    (binomial sd 0.0017); the interval between the 99 draws' empirical 3 % and 97 %
+    quantiles covers 0.921 in expectation (order statistics 3.94 and 96.06 of 100)."""
+    theta, draws = _normal_sbc(0.0, reps=20000)
+    assert abs(np.mean(sbc.covered(theta, draws, 0.94)) - 0.94) < 0.006
+    assert abs(np.mean(sbc.covered(theta, draws, 0.5)) - 0.5) < 0.012
+    lo, hi = np.quantile(draws, [0.03, 0.97], axis=1)
+    assert abs(np.mean((theta >= lo) & (theta <= hi)) - 0.921) < 0.006
 
 
 def test_rank_statistics_detect_a_biased_posterior():

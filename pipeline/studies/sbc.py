@@ -46,9 +46,21 @@ def ranks(truth: np.ndarray, draws: np.ndarray) -> np.ndarray:
 
 
 def covered(truth: np.ndarray, draws: np.ndarray, level: float) -> np.ndarray:
-    """Whether each truth lies in the central `level` interval of its draws."""
-    lo, hi = np.quantile(draws, [(1 - level) / 2, (1 + level) / 2], axis=1)
-    return (truth >= lo) & (truth <= hi)
+    """Whether each truth lies in the central `level` interval of its `L` draws, judged
+    by its rank (`covered_rank`)."""
+    return covered_rank(ranks(truth, draws), draws.shape[1], level)
+
+
+def covered_rank(r: np.ndarray, L: int, level: float) -> np.ndarray:
+    """Whether ranks `r` in `0..L` lie in the central `level` interval: `k <= r <= L - k`,
+    `k = round((1 - level)/2 (L + 1))`, which a calibrated posterior meets with probability
+    `(L + 1 - 2k)/(L + 1)`, exactly `level` where `(1 - level)/2 (L + 1)` is whole (L = 99:
+    94 % is ranks 3..96). The interval between the draws' empirical quantiles
+    (`np.quantile`, used before) is narrower on average: at L = 99 it covers a calibrated
+    truth with probability 0.921, not 0.94, which read as under-coverage."""
+    k = round((1 - level) / 2 * (L + 1))
+    r = np.asarray(r)
+    return (r >= k) & (r <= L - k)
 
 
 def uniformity_pvalue(r: np.ndarray, L: int, bins: int) -> float:
@@ -134,7 +146,7 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
             skipped += 1
             continue
         if (i, names[0]) in earlier:
-            kept = [earlier[(i, n)] for n in names]
+            kept = [_recount(earlier[(i, n)]) for n in names]
             if any(int(r["L"]) != L or r.get("init", "median") != init
                    or int(r.get("thin", 4)) != thin
                    or not np.isclose(float(r["truth"]), float(truths[n][i]), rtol=1e-9)
@@ -280,11 +292,10 @@ def run_exact(reps: int, seed: int = 0, points: int = 21, log=print, L: int = 99
         u = exact_quantiles(spec, base, groups, data, truth, x, cov, keys, batch=batch)
         wall = time.perf_counter() - t0
         for n in names:
-            rows.append({"rep": i, "param": n, "truth": float(truths[n][i]),
-                         "rank": min(int(u[n] * (L + 1)), L), "L": L, "init": "exact",
-                         "quantile": u[n], "in50": bool(0.25 <= u[n] <= 0.75),
-                         "in94": bool(0.03 <= u[n] <= 0.97), "divergences": 0,
-                         "edge_mass": u["edge_mass"], "time_s": wall})
+            rows.append(_recount({"rep": i, "param": n, "truth": float(truths[n][i]),
+                                  "rank": min(int(u[n] * (L + 1)), L), "L": L,
+                                  "init": "exact", "quantile": u[n], "divergences": 0,
+                                  "edge_mass": u["edge_mass"], "time_s": wall}))
         log(f"  replication {i + 1}/{reps}: {wall:4.1f} s, posterior quantile of the truth "
             + ", ".join(f"{n} {u[n]:.3f}" for n in names)
             + (f"; {u['edge_mass']:.1e} of the mass on the grid's border (the Laplace "
@@ -292,6 +303,14 @@ def run_exact(reps: int, seed: int = 0, points: int = 21, log=print, L: int = 99
                if u["edge_mass"] > 1e-3 else ""), flush=True)
     summary, rank_arrays = summarize(rows, skipped)
     return rows, summary, rank_arrays
+
+
+def _recount(row: dict) -> dict:
+    """A row with `in50`, `in94` from its rank (`covered_rank`; rows of runs before it
+    held the empirical-quantile interval's)."""
+    r, L = int(row["rank"]), int(row["L"])
+    return {**row, "in50": bool(covered_rank(r, L, 0.5)),
+            "in94": bool(covered_rank(r, L, 0.94))}
 
 
 def summarize(rows: list[dict], skipped: int = 0) -> tuple[list[dict], dict]:
@@ -306,8 +325,8 @@ def summarize(rows: list[dict], skipped: int = 0) -> tuple[list[dict], dict]:
         bins = _bins(L, len(r))
         summary.append({
             "param": n, "replications": len(r), "skipped_failed_truth": skipped, "L": L,
-            "coverage50": float(np.mean([bool(x["in50"]) for x in mine])),
-            "coverage94": float(np.mean([bool(x["in94"]) for x in mine])),
+            "coverage50": float(np.mean(covered_rank(r, L, 0.5))),
+            "coverage94": float(np.mean(covered_rank(r, L, 0.94))),
             "rank_bins": bins,
             "uniformity_p": uniformity_pvalue(r, L, bins) if bins > 1 else math.nan,
         })
