@@ -153,22 +153,17 @@ def test_exact_quantiles_agree_with_nuts():
     puts the truth at the quantiles the quadrature gives, within their Monte Carlo
     error."""
     import jax
-    import jax.numpy as jnp
     from numpyro.infer import MCMC, NUTS, init_to_median
 
     from models.likelihood import gsh_model, latent_names
-    from pipeline.calibration.infer import Objective, find_map, prior_draws
 
     spec, base, groups = sbc.problem(21)
     truths = sbc.simulate_truths(100, 0, 21)
     i = 62  # a truth in the tail of its posterior's sigma_q (0.96): a sharp comparison
     keys = sorted(latent_names(spec, groups))
-    data = [{"q_kpa": jnp.asarray(truths["q_0"][i]),
-             "eps_v": jnp.asarray(truths["eps_v_0"][i])}]
-    obj = Objective(sbc._potential_of(spec, base, groups), keys, data)
-    x, _, _ = find_map(obj, prior_draws(spec, keys, 64, 10_000 + i), 100)
-    truth = {**{f"z_{n}": float(truths[f"z_{n}"][i]) for n in sbc.FREE},
-             "sigma_q": float(truths["sigma_q"][i]), "sigma_v": float(truths["sigma_v"][i])}
+    data = sbc.replication_data(truths, i)
+    obj, x = sbc.replication_map(sbc._potential_of(spec, base, groups), spec, keys, data, i)
+    truth = sbc.replication_truth(truths, i)
     u = sbc.exact_quantiles(spec, base, groups, data, truth, x,
                             np.linalg.inv(obj.hessian(x)), keys)
     mcmc = MCMC(NUTS(lambda d: gsh_model(spec, base, groups, d), target_accept_prob=0.9,
@@ -176,7 +171,7 @@ def test_exact_quantiles_agree_with_nuts():
                 num_warmup=300, num_samples=2000, progress_bar=False, jit_model_args=True)
     mcmc.run(jax.random.PRNGKey(10_000 + i), data, init_params=sbc.numpyro_start(keys, x))
     post = mcmc.get_samples()
-    for n in (*sbc.FREE, "sigma_q", "sigma_v"):
+    for n in sbc.NAMES:
         draws = np.asarray(post[f"z_{n}"] if n in sbc.FREE else post[n])
         # ESS of several hundred: the quantile's Monte Carlo sd is below 0.02
         assert np.mean(draws < truth[f"z_{n}" if n in sbc.FREE else n]) == pytest.approx(

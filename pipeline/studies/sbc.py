@@ -107,6 +107,33 @@ def numpyro_start(keys: list[str], x: np.ndarray) -> dict:
     return {k.removeprefix("log_"): jnp.asarray(v) for k, v in zip(keys, x, strict=True)}
 
 
+NAMES = (*FREE, "sigma_q", "sigma_v")  # the quantities ranked, in `truths` names
+
+
+def replication_data(truths: dict, i: int) -> list[dict]:
+    """Replication `i`'s observations, as the potential and `gsh_model` take them."""
+    import jax.numpy as jnp
+
+    return [{"q_kpa": jnp.asarray(truths["q_0"][i]),
+             "eps_v": jnp.asarray(truths["eps_v_0"][i])}]
+
+
+def replication_truth(truths: dict, i: int) -> dict:
+    """Replication `i`'s truth by latent name (`z_<free>`; the noise scales as drawn)."""
+    return {**{f"z_{n}": float(truths[f"z_{n}"][i]) for n in FREE},
+            **{n: float(truths[n][i]) for n in NAMES if n not in FREE}}
+
+
+def replication_map(potential, spec, keys: list[str], data: list[dict], i: int):
+    """Replication `i`'s MAP point as `gsh infer` finds it (64 prior starts screened,
+    Adam and Newton from the best four); returns the `Objective` and the point."""
+    from pipeline.calibration.infer import Objective, find_map, prior_draws
+
+    obj = Objective(potential, keys, data)
+    x, _, _ = find_map(obj, prior_draws(spec, keys, 64, 10_000 + i), 100)
+    return obj, x
+
+
 def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
             points: int = 21, log=print, on_replication=None, done: list[dict] = (),
             budget_s: float = math.inf, init: str = "median"):
@@ -119,11 +146,9 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
     `gsh infer` finds it (`map`: 64 prior starts screened, Adam and Newton from the best
     four, `infer.find_map`)."""
     import jax
-    import jax.numpy as jnp
     from numpyro.infer import MCMC, NUTS, init_to_median
 
     from models.likelihood import gsh_model, latent_names
-    from pipeline.calibration.infer import Objective, find_map, prior_draws
 
     spec, base, groups = problem(points)
     truths = simulate_truths(reps, seed, points)
@@ -136,7 +161,6 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
     mcmc = MCMC(NUTS(model, init_strategy=init_to_median, target_accept_prob=0.9),
                 num_warmup=warmup, num_samples=samples, num_chains=1, thinning=thin,
                 jit_model_args=True, progress_bar=False)
-    names = [*FREE, "sigma_q", "sigma_v"]
     L = samples // thin - 1  # L + 1 = samples/thin has divisors, for equal rank bins
     rows, skipped = [], 0
     earlier = {(int(r["rep"]), r["param"]): r for r in done}
@@ -145,12 +169,12 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
         if int(truths["n_failed"][i]) > 0:
             skipped += 1
             continue
-        if (i, names[0]) in earlier:
-            kept = [_recount(earlier[(i, n)]) for n in names]
+        if (i, NAMES[0]) in earlier:
+            kept = [_recount(earlier[(i, n)]) for n in NAMES]
             if any(int(r["L"]) != L or r.get("init", "median") != init
                    or int(r.get("thin", 4)) != thin
                    or not np.isclose(float(r["truth"]), float(truths[n][i]), rtol=1e-9)
-                   for r, n in zip(kept, names, strict=True)):
+                   for r, n in zip(kept, NAMES, strict=True)):
                 raise ValueError(f"replication {i} of the earlier run has other truths, "
                                  "another L, --thin or --init: not the same settings "
                                  "(seed, reps, draws, thin, init)")
@@ -160,28 +184,23 @@ def run_sbc(reps: int, warmup: int, samples: int, thin: int, seed: int = 0,
             log(f"  stopped before replication {i + 1}: the budget of {budget_s:.0f} s is "
                 "spent; the same command with the same --out continues", flush=True)
             break
-        data = [{"q_kpa": jnp.asarray(truths["q_0"][i]),
-                 "eps_v": jnp.asarray(truths["eps_v_0"][i])}]
+        data = replication_data(truths, i)
         t0 = time.perf_counter()
         at = None
         if init == "map":  # the latent coordinates are NumPyro's unconstrained ones
-            x, _, _ = find_map(Objective(potential, keys, data),
-                               prior_draws(spec, keys, 64, 10_000 + i), 100)
-            at = numpyro_start(keys, x)
+            at = numpyro_start(keys, replication_map(potential, spec, keys, data, i)[1])
         mcmc.run(jax.random.PRNGKey(10_000 + i), data, init_params=at)
         post = jax.block_until_ready(mcmc.get_samples())  # dispatch is asynchronous
         wall = time.perf_counter() - t0
         div = int(np.sum(np.asarray(mcmc.get_extra_fields()["diverging"])))
-        for n in names:
+        for n in NAMES:
             d = np.asarray(post[n])[None, :L]
             t = np.array([float(truths[n][i])])
-            rows.append({"rep": i, "param": n, "truth": float(t[0]),
-                         "rank": int(ranks(t, d)[0]), "L": L, "init": init, "thin": thin,
-                         "in50": bool(covered(t, d, 0.5)[0]),
-                         "in94": bool(covered(t, d, 0.94)[0]),
-                         "divergences": div, "time_s": wall})
+            rows.append(_recount({"rep": i, "param": n, "truth": float(t[0]),
+                                  "rank": int(ranks(t, d)[0]), "L": L, "init": init,
+                                  "thin": thin, "divergences": div, "time_s": wall}))
         log(f"  replication {i + 1}/{reps}: {wall:5.1f} s, {div} divergences, ranks "
-            + ", ".join(f"{r['param']} {r['rank']}" for r in rows[-len(names):]), flush=True)
+            + ", ".join(f"{r['param']} {r['rank']}" for r in rows[-len(NAMES):]), flush=True)
         if on_replication is not None:
             on_replication(rows)
     summary, rank_arrays = summarize(rows, skipped)
@@ -265,39 +284,31 @@ def run_exact(reps: int, seed: int = 0, points: int = 21, log=print, L: int = 99
     NUTS: a check of the likelihood's calibration that no sampler enters, and, beside a
     NUTS run of the same seed, of NUTS. Rows as `run_sbc`'s (`init` "exact"; the rank is
     the distribution function at the truth times `L + 1`, floored)."""
-    import jax.numpy as jnp
-
     from models.likelihood import latent_names
-    from pipeline.calibration.infer import Objective, find_map, prior_draws
 
     spec, base, groups = problem(points)
     truths = simulate_truths(reps, seed, points)
     keys = sorted(latent_names(spec, groups))
     potential = _potential_of(spec, base, groups)
     batch = exact_batch(spec, base, groups)
-    names = [*FREE, "sigma_q", "sigma_v"]
     rows, skipped = [], 0
     for i in range(reps):
         if int(truths["n_failed"][i]) > 0:
             skipped += 1
             continue
         t0 = time.perf_counter()
-        data = [{"q_kpa": jnp.asarray(truths["q_0"][i]),
-                 "eps_v": jnp.asarray(truths["eps_v_0"][i])}]
-        obj = Objective(potential, keys, data)
-        x, _, _ = find_map(obj, prior_draws(spec, keys, 64, 10_000 + i), 100)
-        cov = np.linalg.inv(obj.hessian(x))
-        truth = {**{f"z_{n}": float(truths[f"z_{n}"][i]) for n in FREE},
-                 **{n: float(truths[n][i]) for n in ("sigma_q", "sigma_v")}}
-        u = exact_quantiles(spec, base, groups, data, truth, x, cov, keys, batch=batch)
+        data = replication_data(truths, i)
+        obj, x = replication_map(potential, spec, keys, data, i)
+        u = exact_quantiles(spec, base, groups, data, replication_truth(truths, i), x,
+                            np.linalg.inv(obj.hessian(x)), keys, batch=batch)
         wall = time.perf_counter() - t0
-        for n in names:
+        for n in NAMES:
             rows.append(_recount({"rep": i, "param": n, "truth": float(truths[n][i]),
                                   "rank": min(int(u[n] * (L + 1)), L), "L": L,
                                   "init": "exact", "quantile": u[n], "divergences": 0,
                                   "edge_mass": u["edge_mass"], "time_s": wall}))
         log(f"  replication {i + 1}/{reps}: {wall:4.1f} s, posterior quantile of the truth "
-            + ", ".join(f"{n} {u[n]:.3f}" for n in names)
+            + ", ".join(f"{n} {u[n]:.3f}" for n in NAMES)
             + (f"; {u['edge_mass']:.1e} of the mass on the grid's border (the Laplace "
                "width is too narrow: these quantiles are approximate)"
                if u["edge_mass"] > 1e-3 else ""), flush=True)
@@ -369,11 +380,11 @@ def run(args) -> int:
     quick = args.quick
     reps = args.reps or (6 if quick else 50)
     out = Path(args.out) if args.out else None
-    if getattr(args, "exact", False):
+    if args.exact:
         return _run_exact(args, reps, out)
     warmup, samples, thin = (150, 150, 3) if quick else (300, 400, 4)
-    thin = getattr(args, "thin", None) or thin
-    samples = getattr(args, "draws", None) or samples
+    thin = args.thin or thin
+    samples = args.draws or samples
     if samples % thin:
         from pipeline.io import UserError
 
