@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import optimistix
 from jax import Array
+from jax.typing import ArrayLike
 
 from . import energy, hypoplastic, rates
 from .control import solve_mixed, solve_velocity
@@ -296,6 +297,24 @@ def _stage_failure(dy: Array, control, det0: Array, singular_status: int) -> Arr
                                jnp.where(rel_step > CONTROL_TOL, Status.CONTROL, Status.OK)))
 
 
+# RK4 is stable for h*rho < 2.785 on the negative real axis (rho the fastest relaxation
+# rate); flagged from 2.0 on, a margin for rates that grow within the step
+STIFF_LIMIT = 2.0
+# a stage difference smaller than this (in units of the scaled state) carries no estimate
+STIFF_FLOOR = 1e-7
+
+
+def stiffness(ks: Array, h: ArrayLike) -> Array:
+    """`h rho` of one RK4 step from its first three stage slopes (Hairer and Wanner's
+    estimate, Solving ODEs II, IV.2): stages 2 and 3 are evaluated `h/2 (k2 - k1)` apart,
+    so `rho ~ |k3 - k2| / |h/2 (k2 - k1)|`. Zero where the stages differ by less than
+    `STIFF_FLOOR` of the state (no stiff component excited yet)."""
+    d21 = jnp.sqrt(jnp.sum((ks[1] - ks[0]) ** 2))
+    d32 = jnp.sqrt(jnp.sum((ks[2] - ks[1]) ** 2))
+    seen = h * d32 > STIFF_FLOOR
+    return jnp.where(seen, 2.0 * d32 / jnp.maximum(d21, 1e-300), 0.0)
+
+
 def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
     """Classical RK4 on the output grid; returns states and control solutions at `ts`,
     and the first failure met at any stage: `(status, time)`, `(OK, inf)` if none.
@@ -303,7 +322,12 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
     The first stage of each interval is evaluated at an output time, so its control
     solution is the one reported there; each stage warm-starts the Newton iteration. One
     RK4 step appears once in the program (the substeps loop over it), which keeps the
-    compiled gradient small. Every stage's control is checked (`_stage_failure`); from
+    compiled gradient small. A step whose stages show a relaxation too fast for it
+    (`stiffness` above `STIFF_LIMIT`) fails as `Status.STIFF`: past RK4's stability
+    limit the scheme grows a fast mode by a factor of 10 and more per step, and a
+    curve that went on returned stresses of 50 GPa with status OK (a loose undrained
+    KFS test near liquefaction, where the friction variants' rates grow as 1/Delta).
+    Every stage's control is checked (`_stage_failure`); from
     the first failing step on the state is held at its last valid value (so no NaN
     reaches the outputs or the gradient) and the failure's time is the start of that
     step, where the state is still valid.
@@ -325,16 +349,18 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
 
     def rk4_step(z, guess, t, h, aux):
         def stage(i, carry):  # the stages in a loop: the field appears once in the program
-            k, acc, guess, aux, code = carry
-            k, a = field(t + tc[i] * h, z + c[i] * h * k, guess)
+            ks, guess, aux, code = carry
+            k, a = field(t + tc[i] * h, z + c[i] * h * ks[jnp.maximum(i - 1, 0)], guess)
             aux = jax.tree.map(lambda new, old: jnp.where(i == 0, new, old), a, aux)
             code = jnp.where(code == Status.OK, _stage_failure(k, a, det0, singular_status),
                              code)
-            return k, acc + w[i] * k, a[0], aux, code
+            return ks.at[i].set(k), a[0], aux, code
 
-        init = (jnp.zeros_like(z),) * 2 + (guess, aux, jnp.asarray(Status.OK))
-        _, acc, guess, aux, code = jax.lax.fori_loop(0, 4, stage, init)
-        return z + h * acc, guess, aux, code
+        init = (jnp.zeros((4, *z.shape), z.dtype), guess, aux, jnp.asarray(Status.OK))
+        ks, guess, aux, code = jax.lax.fori_loop(0, 4, stage, init)
+        stiff = jax.lax.stop_gradient(stiffness(ks, h)) > STIFF_LIMIT
+        code = jnp.where((code == Status.OK) & stiff, Status.STIFF, code)
+        return z + h * jnp.tensordot(w, ks, axes=1), guess, aux, code
 
     def interval(carry, x):
         t_k, h = x

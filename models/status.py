@@ -18,6 +18,7 @@ class Status(IntEnum):
     CLOSE_PACKING = 7  # density at rho_cp to 1e-10: the seed energy diverges there (den4)
     DENSEST = 8  # hypoplasticity: void ratio at the densest e_d(p), f_d undefined below
     LOOSE = 9  # density between rho*_lp and rho_lp: w1 not jointly convex in (rho, Delta)
+    STIFF = 10  # a fixed step too long for the state's fastest relaxation: RK4 unstable
 
     @property
     def message(self) -> str:
@@ -35,4 +36,6 @@ class Status(IntEnum):
                             "(hypoplasticity's density factor is undefined below it)",
             Status.LOOSE: "density fell below random loose packing rho_lp, where the elastic "
                           "energy is no longer convex in density and compression (den4)",
+            Status.STIFF: "the state relaxes too fast for the fixed step (explicit RK4 would "
+                          "be unstable: more substeps or an adaptive solver)",
         }[self]

@@ -215,3 +215,84 @@ def test_control_converges_at_the_start_of_a_dense_drained_test():
     assert Status(int(res.status)) == Status.OK
     tight = models.simulate(p, scene, models.SolverConfig("rk4", substeps=5, newton_iters=12))
     np.testing.assert_allclose(np.asarray(res.q), np.asarray(tight.q), rtol=1e-9)
+
+
+def test_stiffness_estimate_is_exact_on_a_linear_relaxation():
+    """On `y' = -r y` the three first RK4 stages give `h r` exactly (the estimate's
+    derivation, `integrate.stiffness`); the fast rate of a two-rate system dominates."""
+    from models.integrate import stiffness
+
+    def stages(rates, y, h):
+        f = lambda z: -rates * z  # noqa: E731
+        k1 = f(y)
+        k2 = f(y + 0.5 * h * k1)
+        k3 = f(y + 0.5 * h * k2)
+        return jnp.stack([k1, k2, k3, f(y + h * k3)])
+
+    for r, h in ((3.0, 0.1), (500.0, 0.004), (2.0e4, 1e-4)):
+        ks = stages(jnp.array([r]), jnp.array([1.0]), h)
+        np.testing.assert_allclose(float(stiffness(ks, h)), r * h, rtol=1e-12)
+    ks = stages(jnp.array([1.0, 900.0]), jnp.array([1.0, 1.0]), 0.003)
+    assert abs(float(stiffness(ks, 0.003)) - 2.7) < 0.01
+    assert float(stiffness(stages(jnp.array([1.0]), jnp.array([1e-12]), 0.1), 0.1)) == 0.0
+
+
+# the medians of the passing kfs-undrained-both-lode_hardening run (reports/kfs), with the
+# job's fixed values: its held-out TMU11 (loose, extension at 200 kPa) liquefies
+_TMU11_PARAMS = {"alpha": 0.78, "rho_cp": 1580.2, "rho_lp": 1290.2, "B0": 2.0186e10,
+                 "xi": 4.0287, "lambda": 68.456, "lambda1": 15.780, "alpha1": 1.8802,
+                 "k_c": 60.87, "h_c": 3.10e11, "kappa": 0.2436, "c_h": 11.43}
+
+
+def _liquefying(solver=None):
+    from models import families
+
+    p = families.make("lode_hardening", _TMU11_PARAMS)
+    scene = models.make_scene("undrained_triaxial", 199.937, 0.964, eps_a_max=0.2325, n=31,
+                              direction="extension", terms=models.Terms(model="lode_hardening"))
+    return scene, models.simulate(p, scene, solver)
+
+
+def test_liquefaction_past_rk4s_stability_limit_is_flagged_stiff_and_held():
+    """As p' falls the friction variants' rates grow as 1/Delta; the default RK4 step
+    passes its stability limit at a few kPa. Before the check it went on with status OK
+    to p' of 50 GPa. Now the curve stops there as `STIFF`, with finite values that agree
+    with 100 times finer steps up to that point; the finer steps flag it later, at a
+    lower p' (liquefaction, p' -> 0); the likelihood holds the curve (p' below a tenth of
+    its start)."""
+    from models.integrate import SolverConfig
+    from models.likelihood import LIQUEFIED, held_curves
+
+    _, res = _liquefying()
+    assert Status(int(res.status)) == Status.STIFF
+    p, q = np.asarray(res.p), np.asarray(res.q)
+    assert np.all(np.isfinite(p)) and np.all(np.isfinite(q))
+    assert p.max() <= p[0] * (1 + 1e-9) and np.all(np.abs(q) < 100e3)
+    k = int(res.fail_index)
+    assert 3 <= k < 31 and -0.2325 < float(res.fail_eps_a) < -0.01
+    assert p[k] < 0.05 * p[0]
+    _, fine = _liquefying(SolverConfig("rk4", substeps=400))
+    pf = np.asarray(fine.p)
+    np.testing.assert_allclose(p[:k], pf[:k], rtol=0, atol=0.01 * p[0])  # 1 % of p0
+    assert Status(int(fine.status)) == Status.STIFF
+    assert float(fine.fail_eps_a) < float(res.fail_eps_a) and pf[-1] < 0.01 * p[k]
+    ok, valid, values = held_curves(res)
+    assert bool(ok) and bool(np.all(np.asarray(valid)))
+    assert float(values["p"][-1]) <= LIQUEFIED * p[0]
+    assert not bool(held_curves(res, plastic=False)[0])
+
+
+@pytest.mark.slow
+def test_liquefaction_goes_on_to_zero_mean_stress_in_an_implicit_solution():
+    """The held value is the exact solution's direction: Kvaerno5 at rtol 1e-7 (adaptive,
+    stable for any relaxation rate) on the same test reaches p' = q = 0 and stays."""
+    from models.integrate import SolverConfig
+
+    _, res = _liquefying()
+    _, ref = _liquefying(SolverConfig("kvaerno5", rtol=1e-7, atol=1e-10))
+    k = int(res.fail_index)
+    pr = np.asarray(ref.p)
+    assert Status(int(ref.status)) == Status.OK
+    np.testing.assert_allclose(np.asarray(res.p)[:k], pr[:k], rtol=0, atol=0.01 * pr[0])
+    assert np.all(pr[k + 2:] < 1.0) and np.all(np.abs(np.asarray(ref.q)[k + 2:]) < 1.0)
+    assert float(res.p[-1]) - pr[-1] < 0.05 * pr[0]
