@@ -92,6 +92,13 @@ def newton_iters(solver: SolverConfig, scene: Scene) -> int:
 
 
 MAX_STRAIN_STEP = 2e-3  # rk4 step in strain: q within ~2e-5 of a tight solution (bench forward)
+# undrained: loose specimens pass through low p', where the relaxation rates of the friction
+# variants grow as 1/Delta. At 2e-3 RK4 met its stability limit (Status.STIFF) at p' of
+# 24 kPa on KFS TMU5 next to the posterior mode of kfs-undrained-hardening, a -inf wall on
+# one side of the mode along 7 of 10 coordinates (before the stiff check: a runaway to q of
+# GPa); at 5e-4 the limit lies near 3 kPa (it scales as p'^(2/3)) and the potential is finite
+# along every coordinate there, at 2.7 times the cost of a potential
+MAX_STRAIN_STEP_UNDRAINED = 5e-4
 
 
 def default_solver(scene: Scene) -> SolverConfig:
@@ -103,13 +110,16 @@ def default_solver(scene: Scene) -> SolverConfig:
       those targets; RK4's warm-started control fails (flagged) where the rates pass
       through zero at a stress reversal;
     - otherwise RK4 in steps of at most `MAX_STRAIN_STEP` strain (errors 1e-7 to 1e-5
-      relative in `q`, and its gradient is the exact derivative of the discrete scheme).
+      relative in `q`, and its gradient is the exact derivative of the discrete scheme);
+      undrained tests in steps of at most `MAX_STRAIN_STEP_UNDRAINED`, for stability where
+      loose specimens pass through low p' (its comment).
     """
     if scene.terms.dynamic:
         return SolverConfig("kvaerno5", rtol=1e-6, atol=1e-9)
     if all(scene.unknown):
         return SolverConfig("tsit5", rtol=1e-5, atol=1e-8)
-    return SolverConfig("rk4", substeps=max(1, math.ceil(scene.strain_step / MAX_STRAIN_STEP)))
+    step = MAX_STRAIN_STEP_UNDRAINED if scene.kind == "undrained_triaxial" else MAX_STRAIN_STEP
+    return SolverConfig("rk4", substeps=max(1, math.ceil(scene.strain_step / step)))
 
 
 def check_solver(scene: Scene, solver: SolverConfig) -> None:
