@@ -312,6 +312,11 @@ def _stage_failure(dy: Array, control, det0: Array, singular_status: int) -> Arr
 STIFF_LIMIT = 2.0
 # a stage difference smaller than this (in units of the scaled state) carries no estimate
 STIFF_FLOOR = 1e-7
+# nor may one step move a component by more than this, in units of its scale (`_initial`):
+# where a step crossed the yield edge at low p' without the stages seeing it (the control's
+# determinant changed sign twice), RK4 went on to q of 70 MPa with status OK (KFS prior
+# draws); a valid step here moves each component by a few per cent of its scale
+MAX_STEP_CHANGE = 0.5
 
 
 def stiffness(ks: Array, h: ArrayLike) -> Array:
@@ -333,7 +338,8 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
     solution is the one reported there; each stage warm-starts the Newton iteration. One
     RK4 step appears once in the program (the substeps loop over it), which keeps the
     compiled gradient small. A step whose stages show a relaxation too fast for it
-    (`stiffness` above `STIFF_LIMIT`) fails as `Status.STIFF`: past RK4's stability
+    (`stiffness` above `STIFF_LIMIT`), or that moves a component by more than
+    `MAX_STEP_CHANGE` of its scale, fails as `Status.STIFF`: past RK4's stability
     limit the scheme grows a fast mode by a factor of 10 and more per step, and a
     curve that went on returned stresses of 50 GPa with status OK (a loose undrained
     KFS test near liquefaction, where the friction variants' rates grow as 1/Delta).
@@ -368,9 +374,11 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
 
         init = (jnp.zeros((4, *z.shape), z.dtype), guess, aux, jnp.asarray(Status.OK))
         ks, guess, aux, code = jax.lax.fori_loop(0, 4, stage, init)
-        stiff = jax.lax.stop_gradient(stiffness(ks, h)) > STIFF_LIMIT
+        dz = h * jnp.tensordot(w, ks, axes=1)
+        stiff = jax.lax.stop_gradient((stiffness(ks, h) > STIFF_LIMIT)
+                                      | (jnp.max(jnp.abs(dz)) > MAX_STEP_CHANGE))
         code = jnp.where((code == Status.OK) & stiff, Status.STIFF, code)
-        return z + h * jnp.tensordot(w, ks, axes=1), guess, aux, code
+        return z + dz, guess, aux, code
 
     def interval(carry, x):
         t_k, h = x

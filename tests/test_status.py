@@ -296,3 +296,28 @@ def test_liquefaction_goes_on_to_zero_mean_stress_in_an_implicit_solution():
     np.testing.assert_allclose(np.asarray(res.p)[:k], pr[:k], rtol=0, atol=0.01 * pr[0])
     assert np.all(pr[k + 2:] < 1.0) and np.all(np.abs(np.asarray(ref.q)[k + 2:]) < 1.0)
     assert float(res.p[-1]) - pr[-1] < 0.05 * pr[0]
+
+
+def test_a_step_across_the_yield_edge_at_low_mean_stress_is_not_passed_as_ok():
+    """A prior draw of kfs-undrained-hardening (loose-ish TMU1, a stiff relaxation): p'
+    falls to 24 kPa and the energy's yield edge comes within one output interval. A step
+    of RK4 crossed it unseen (the control's determinant changed sign twice) and went on
+    to q of 74 MPa with status OK. Now that step moves the state by more than half its
+    scale and fails as `STIFF`, at the output point where RK4 with 64 substeps also
+    stops, with the same largest q (4.05 kPa; Kvaerno5 at rtol 1e-7 yields there too)."""
+    from models import families
+    from models.integrate import SolverConfig
+
+    p = families.make("hardening", {
+        "alpha": 0.78, "rho_cp": 1580.2, "rho_lp": 1290.2, "B0": 2.16e9, "xi": 2.25,
+        "lambda": 559.0, "lambda1": 108.0, "alpha1": 8.34, "k_c": 1.62, "h_c": 1e10,
+        "c_h": 9.48})
+    scene = models.make_scene("undrained_triaxial", 100.541, 0.828, eps_a_max=0.0725, n=31,
+                              terms=models.Terms(model="hardening"))
+    res = models.simulate(p, scene)
+    ref = models.simulate(p, scene, SolverConfig("rk4", substeps=64))
+    assert Status(int(res.status)) == Status.STIFF
+    assert Status(int(ref.status)) in (Status.STIFF, Status.YIELD)
+    assert int(res.fail_index) == int(ref.fail_index) == 2
+    qmax, qref = (float(jnp.max(jnp.abs(r.q))) for r in (res, ref))
+    assert abs(qmax - qref) < 0.02 * qref and qref < 10e3
