@@ -312,11 +312,12 @@ def _stage_failure(dy: Array, control, det0: Array, singular_status: int) -> Arr
 STIFF_LIMIT = 2.0
 # a stage difference smaller than this (in units of the scaled state) carries no estimate
 STIFF_FLOOR = 1e-7
-# nor may one step move a component by more than this, in units of its scale (`_initial`):
-# where a step crossed the yield edge at low p' without the stages seeing it (the control's
-# determinant changed sign twice), RK4 went on to q of 70 MPa with status OK (KFS prior
-# draws); a valid step here moves each component by a few per cent of its scale
-MAX_STEP_CHANGE = 0.5
+# nor may RK4's step and the midpoint rule's from the same stages (`h k2`, second order)
+# differ by more than this, in units of each component's scale (`_initial`) or of its own
+# size where that is larger: where a step crossed the yield edge at low p' without the
+# stages seeing it (the control's determinant changed sign twice), RK4 went on to q of
+# 74 MPa with status OK (a KFS prior draw); valid steps differ by 1e-4 and less
+MAX_STEP_CHANGE = 0.05
 
 
 def stiffness(ks: Array, h: ArrayLike) -> Array:
@@ -338,8 +339,8 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
     solution is the one reported there; each stage warm-starts the Newton iteration. One
     RK4 step appears once in the program (the substeps loop over it), which keeps the
     compiled gradient small. A step whose stages show a relaxation too fast for it
-    (`stiffness` above `STIFF_LIMIT`), or that moves a component by more than
-    `MAX_STEP_CHANGE` of its scale, fails as `Status.STIFF`: past RK4's stability
+    (`stiffness` above `STIFF_LIMIT`), or whose result and the midpoint rule's differ by
+    more than `MAX_STEP_CHANGE`, fails as `Status.STIFF`: past RK4's stability
     limit the scheme grows a fast mode by a factor of 10 and more per step, and a
     curve that went on returned stresses of 50 GPa with status OK (a loose undrained
     KFS test near liquefaction, where the friction variants' rates grow as 1/Delta).
@@ -375,8 +376,9 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
         init = (jnp.zeros((4, *z.shape), z.dtype), guess, aux, jnp.asarray(Status.OK))
         ks, guess, aux, code = jax.lax.fori_loop(0, 4, stage, init)
         dz = h * jnp.tensordot(w, ks, axes=1)
+        gap = jnp.abs(dz - h * ks[1]) / jnp.maximum(jnp.abs(z), 1.0)
         stiff = jax.lax.stop_gradient((stiffness(ks, h) > STIFF_LIMIT)
-                                      | (jnp.max(jnp.abs(dz)) > MAX_STEP_CHANGE))
+                                      | jnp.any(gap > MAX_STEP_CHANGE))
         code = jnp.where((code == Status.OK) & stiff, Status.STIFF, code)
         return z + dz, guess, aux, code
 

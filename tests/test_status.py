@@ -302,8 +302,9 @@ def test_a_step_across_the_yield_edge_at_low_mean_stress_is_not_passed_as_ok():
     """A prior draw of kfs-undrained-hardening (loose-ish TMU1, a stiff relaxation): p'
     falls to 24 kPa and the energy's yield edge comes within one output interval. A step
     of RK4 crossed it unseen (the control's determinant changed sign twice) and went on
-    to q of 74 MPa with status OK. Now that step moves the state by more than half its
-    scale and fails as `STIFF`, at the output point where RK4 with 64 substeps also
+    to q of 74 MPa with status OK. Now that step, whose stages disagree (RK4's result and
+    the midpoint rule's differ by more than `MAX_STEP_CHANGE`), fails as `STIFF`, at the
+    output point where RK4 with 64 substeps also
     stops, with the same largest q (4.05 kPa; Kvaerno5 at rtol 1e-7 yields there too)."""
     from models import families
     from models.integrate import SolverConfig
