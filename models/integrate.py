@@ -307,6 +307,14 @@ def _stage_failure(dy: Array, control, det0: Array, singular_status: int) -> Arr
                                jnp.where(rel_step > CONTROL_TOL, Status.CONTROL, Status.OK)))
 
 
+# the first output interval is stepped in FIRST_PIECES + 1 pieces of 1/32, 1/32, 1/16, ...,
+# 1/2 of it: a test starts isotropic, where `hardening`'s shear relaxation is (1 + c_h)
+# times its rate in shear. At c_h ~ 250 (kfs-undrained-hardening's posterior) uniform steps
+# were unstable in the first step (Status.STIFF in 5 of 6 tests, a wall that gave 74
+# divergences) and 30 % off in q at the first output point where they were not; the rate
+# falls as 1/(1 + c_h u_s/u_c), so steps that double with time follow it. Cost: five more
+# passes of the substep loop per curve
+FIRST_PIECES = 5
 # RK4 is stable for h*rho < 2.785 on the negative real axis (rho the fastest relaxation
 # rate); flagged from 2.0 on, a margin for rates that grow within the step
 STIFF_LIMIT = 2.0
@@ -354,6 +362,13 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
     # stage is the control there, and the field appears in the program once (not again
     # for the end point), at the cost of one interval's stages at run time
     hs = jnp.where(jnp.arange(n) < n - 1, (ts[1] - ts[0]) / substeps, 0.0)
+    # the first interval in pieces halving towards the start (FIRST_PIECES): the scan's
+    # passes are pieces, and only those that start on an output time are kept
+    frac = 2.0 ** -jnp.array([FIRST_PIECES, *range(FIRST_PIECES, 0, -1)], dtype=ts.dtype)
+    starts = ts[0] + (ts[1] - ts[0]) * jnp.concatenate([jnp.zeros(1), jnp.cumsum(frac)[:-1]])
+    passes = (jnp.concatenate([starts, ts[1:]]),
+              jnp.concatenate([(ts[1] - ts[0]) * frac / substeps, hs[1:]]))
+    kept = jnp.array([0, *range(FIRST_PIECES + 1, n + FIRST_PIECES)])
 
     c = jnp.array([0.0, 0.5, 0.5, 1.0])  # stage offsets (of h) ...
     # ... and their times, the end stages nudged inside the step: a prescribed rate that
@@ -407,8 +422,8 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
         return (z, guess, aux, fail), (carry[0], aux)
 
     fail0 = (jnp.asarray(Status.OK), jnp.asarray(jnp.inf))
-    (_, _, _, fail), (zs, auxs) = jax.lax.scan(interval, (z0, aux0[0], aux0, fail0), (ts, hs))
-    return zs, auxs, fail
+    (_, _, _, fail), (zs, auxs) = jax.lax.scan(interval, (z0, aux0[0], aux0, fail0), passes)
+    return zs[kept], jax.tree.map(lambda a: a[kept], auxs), fail
 
 
 @partial(jax.jit, static_argnums=2)
