@@ -297,12 +297,18 @@ _FLAG_STATUS = (Status.CLOSE_PACKING, Status.NONFINITE, Status.LOST_CONTACT, Sta
 _HYPO_FLAG_STATUS = (Status.DENSEST, *_FLAG_STATUS[1:])
 
 
+NEAR_SINGULAR = 0.1  # |det| of the control's Jacobian against its start's (1e-2 missed 10 Pa)
+
+
 def _stage_failure(dy: Array, control, det0: Array, singular_status: int) -> Array:
     """Status of one evaluation of the rates: the control's Jacobian changed sign (or
     vanished: the controlled stiffness went singular), the rates are not finite, or the
     control did not converge; `Status.OK` otherwise."""
     rel_step, det = control[2], control[3]
-    return jnp.where(~(det * det0 > 0), singular_status,
+    # Newton stalls as the controlled stiffness vanishes, a step before its sign changes
+    # (a dense drained test at 10 Pa, in the short first steps): that is the yield too
+    vanishing = (rel_step > CONTROL_TOL) & (jnp.abs(det) < NEAR_SINGULAR * jnp.abs(det0))
+    return jnp.where(~(det * det0 > 0) | vanishing, singular_status,
                      jnp.where(~jnp.all(jnp.isfinite(dy)), Status.NONFINITE,
                                jnp.where(rel_step > CONTROL_TOL, Status.CONTROL, Status.OK)))
 
@@ -339,7 +345,8 @@ def stiffness(ks: Array, h: ArrayLike) -> Array:
     return jnp.where(seen, 2.0 * d32 / jnp.maximum(d21, 1e-300), 0.0)
 
 
-def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
+def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int,
+              check_stiff: bool = True):
     """Classical RK4 on the output grid; returns states and control solutions at `ts`,
     and the first failure met at any stage: `(status, time)`, `(OK, inf)` if none.
 
@@ -393,7 +400,7 @@ def _rk4_scan(field, z0: Array, ts: Array, substeps: int, singular_status: int):
         dz = h * jnp.tensordot(w, ks, axes=1)
         gap = jnp.abs(dz - h * ks[1]) / jnp.maximum(jnp.abs(z), 1.0)
         stiff = jax.lax.stop_gradient((stiffness(ks, h) > STIFF_LIMIT)
-                                      | jnp.any(gap > MAX_STEP_CHANGE))
+                                      | jnp.any(gap > MAX_STEP_CHANGE)) & check_stiff
         code = jnp.where((code == Status.OK) & stiff, Status.STIFF, code)
         return z + dz, guess, aux, code
 
@@ -460,8 +467,10 @@ def simulate(p: Params | hypoplastic.HypoParams, scene: Scene,
             dy, aux = rates_fn(t, z * scale, p, scene, solver, guess)
             return dy / scale, aux
 
+        # hypoplasticity has no relaxation that outruns the step; its bounds are flagged
         zs, control, (fail_code, fail_t) = _rk4_scan(field, y0 / scale, ts, solver.substeps,
-                                                      singular_status)
+                                                      singular_status,
+                                                      not scene.terms.hypoplastic)
         ys = zs * scale
         ok = jnp.asarray(True)
         solver_status = jnp.asarray(Status.SOLVER)

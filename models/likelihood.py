@@ -54,7 +54,10 @@ drained KFS posterior (loose specimens of `alpha1` dilate), where NUTS's step si
 to 1e-155. A loose undrained specimen that liquefies (`p'` to a tenth of its start and
 below) relaxes ever faster in the variants whose rates grow as `1/Delta`, until a fixed
 RK4 step is unstable there (`Status.STIFF`); it is held at the last stable step, within
-that step's `p'` (a few kPa) of the exact solution, which goes on to `p' = q = 0`. Before
+that step's `p'` (a few kPa) of the exact solution, which goes on to `p' = q = 0`. Near
+the yield edge the stages see the vanishing stiffness as `STIFF` before the control's
+determinant changes sign; it is held the same way (as a failed solve it put a `-inf`
+into the bundled job's potential across yield). Before
 that check RK4 went on past its stability limit and returned stresses of 50 GPa with
 status OK. Any other failed solve (and a yield or loose state at the first point) adds
 `-inf` (a divergence for NUTS), its points are masked, and nothing becomes NaN.
@@ -86,12 +89,11 @@ YIELD_EDGES = ("plastic", "reject")
 # random loose packing (below rho_lp w1 is not jointly convex in (rho, Delta): it cannot
 # loosen further, so the curve goes on at constant volume and stress, a critical state at
 # rho_lp)
-PLASTIC = (Status.YIELD, Status.CONTROL, Status.LOOSE)
-# a step too stiff for RK4 (`Status.STIFF`) where the mean stress has fallen below this
-# fraction of its start is liquefaction: the variants whose rates grow as 1/Delta relax
-# ever faster as p' -> 0, and the exact solution goes on to p' = q = 0 (an implicit
-# solver at rtol 1e-7 on KFS TMU11, tests/test_integrate.py); the curve is held there
-LIQUEFIED = 0.1
+# ... or a step too stiff for RK4 (`Status.STIFF`): the variants whose rates grow as
+# 1/Delta relax ever faster as a loose undrained specimen liquefies, and the exact
+# solution goes on to p' = q = 0 (Kvaerno5 at rtol 1e-7 on KFS TMU11,
+# tests/test_status.py); near the yield edge the stages see the vanishing stiffness first
+PLASTIC = (Status.YIELD, Status.CONTROL, Status.LOOSE, Status.STIFF)
 
 
 def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:
@@ -330,15 +332,13 @@ def held_curves(res, plastic: bool = True
 
     With `plastic`, a curve that yields after its first point is continued as ideally
     plastic (module docstring): its points from `fail_index` on hold the state where it
-    failed, and the curve counts as usable; so is one that liquefies (`Status.STIFF`
-    with `p'` at most `LIQUEFIED` of its start). Any other failure leaves it unusable.
+    failed, and the curve counts as usable; so is one whose step became too stiff for
+    RK4 (`Status.STIFF`: liquefaction, or the approach of the yield edge). Any other
+    failure leaves it unusable.
     """
     n = res.t.shape[-1]
     at = jnp.clip(res.fail_index, 0, n - 1)[..., None]
-    liquefied = (res.status == Status.STIFF) & (
-        jnp.take_along_axis(res.p, at, axis=-1)[..., 0] <= LIQUEFIED * res.p[..., 0])
-    yielded = ((jnp.isin(res.status, jnp.array(PLASTIC)) | liquefied) & (res.fail_index > 0)
-               & plastic)
+    yielded = jnp.isin(res.status, jnp.array(PLASTIC)) & (res.fail_index > 0) & plastic
     ok = (res.status == Status.OK) | yielded
     tail = yielded[..., None] & (jnp.arange(n) >= res.fail_index[..., None])
 

@@ -261,7 +261,7 @@ def test_liquefaction_past_rk4s_stability_limit_is_flagged_stiff_and_held():
     lower p' (liquefaction, p' -> 0); the likelihood holds the curve (p' below a tenth of
     its start)."""
     from models.integrate import SolverConfig
-    from models.likelihood import LIQUEFIED, held_curves
+    from models.likelihood import held_curves
 
     _, res = _liquefying()
     assert Status(int(res.status)) == Status.STIFF
@@ -278,7 +278,7 @@ def test_liquefaction_past_rk4s_stability_limit_is_flagged_stiff_and_held():
     assert float(fine.fail_eps_a) < float(res.fail_eps_a) and pf[-1] < 0.01 * p[k]
     ok, valid, values = held_curves(res)
     assert bool(ok) and bool(np.all(np.asarray(valid)))
-    assert float(values["p"][-1]) <= LIQUEFIED * p[0]
+    assert float(values["p"][-1]) <= 0.1 * p[0]  # liquefied
     assert not bool(held_curves(res, plastic=False)[0])
 
 
