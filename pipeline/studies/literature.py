@@ -61,6 +61,11 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # 3 divergences at 300 + 1500; 1 divergence at 300 + 3000 and 0.95, the chains'
           # step sizes 3x apart (an adaptation too short)
           "kfs-oedometer-hardening": {"warmup": 1000, "samples": 3000, "target_accept": 0.99},
+          # critical and lode lead the oedometer set's whole-test LOO (by 4.6 +- 0.8 over
+          # hardening) and failed at 300 + 300 (ESS 231 and 201; 6 divergences for
+          # critical): the settings that passed hardening on the same tests
+          "kfs-oedometer-critical": {"warmup": 1000, "samples": 3000, "target_accept": 0.99},
+          "kfs-oedometer-lode": {"warmup": 1000, "samples": 3000, "target_accept": 0.99},
           # the compression-only undrained set's: r-hat 1.13, 78 divergences at 300 + 300;
           # the settings that sampled undrained-both lode_hardening to 1 divergence
           "kfs-undrained-hardening": {"warmup": 600, "samples": 1500, "target_accept": 0.99}}
