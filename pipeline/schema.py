@@ -19,9 +19,14 @@ from models.families import MODELS
 from models.integrate import SOLVERS
 from models.likelihood import CHANNELS, NOISE_SCALES, OBSERVED, YIELD_EDGES
 from models.scenes import KINDS
+from models.variants import VARIANTS
 
 REQUIRED = object()  # the default of a key that must be given
 
+
+# the variants whose physics fixes alpha1's sign (models/variants/base.py)
+_LOG_ALPHA1 = ", ".join(f"`{n}`" for n, v in VARIANTS.items()
+                        if v.coordinates.get("alpha1") == "log")
 
 @dataclass(frozen=True)
 class Key:
@@ -130,7 +135,7 @@ JOB: dict[str, tuple[Key, ...]] = {
         Key("scale", "number", 1.0, "prior standard deviation in the parameter's sampling "
             "coordinate (`models/likelihood.py`): for `log x` coordinates (positive "
             "parameters) a scale of 1 is a factor e = 2.7 either way; `alpha1` is sampled as "
-            "itself (as `log alpha1` in `critical`, `lode`, `hardening`, `lode_hardening`); "
+            f"itself (as `log alpha1` in {_LOG_ALPHA1}); "
             "`lambda1`, `zeta1`, `gamma1` as logs of their ratio to `lambda`/`eta1` "
             "when that one is free; `B0` as log K with `alpha` free"),
     ),
@@ -297,8 +302,6 @@ def render_markdown() -> str:
               "parameter alone; ratios and `log K` apply when their partner is free too).", "",
               "| name | unit | default | sampling coordinate | meaning |", "|---|---|---|---|---|"]
     lines += _parameter_rows()
-    from models.variants import VARIANTS
-
     lines += ["", "### GSH variants (`models/variants/`)", "",
               "| model | what it changes | frees in a new job |", "|---|---|---|"]
     lines += [f"| `{n}` | {v.doc} | {', '.join(f'`{x}`' for x in v.free)} |"

@@ -61,10 +61,12 @@ def variant_coefficients(u_r, u_a, rho, P, variant):
     d = u_r - u_a  # u* = (d/3, d/3, -2d/3): det = -2 d^3/27, u_s^2 = 2 d^2/3
     us2 = 2 * d * d / 3 + (1e-4 * Delta) ** 2
     s = 3 * np.sqrt(6) * (-2 * d**3 / 27) / us2**1.5
-    g = 1 + P["kappa"] * s if variant in ("lode", "lode_hardening") else 1.0
+    g = 1 + P["kappa"] * s if variant in ("lode", "lode_hardening", "lode_dilatancy") else 1.0
     if variant == "lode":
         return a1, lam * g, lam1
-    assert variant in ("hardening", "lode_hardening"), variant
+    assert variant in ("hardening", "lode_hardening", "lode_dilatancy"), variant
+    if variant == "lode_dilatancy":  # the Lode factor on the dilatancy too
+        a1 = a1 * g
     # u_s over friction's steady u_c, f = sqrt(eta1/gamma1), times the Lode factor g
     u_c = (1 - P["alpha"]) / (lam * np.sqrt(P["eta1"] / P["gamma1"]))
     x = g * np.sqrt(2 * d * d / 3) / u_c

@@ -13,7 +13,7 @@ from models.variants import VARIANTS
 
 from . import reference
 
-NEW = ("friction", "critical", "lode", "hardening", "lode_hardening")
+NEW = ("friction", "critical", "lode", "hardening", "lode_hardening", "lode_dilatancy")
 # alpha1 of O(10) makes its term matter (u* ~ 1e-3); k_c, kappa at their defaults
 VALUES = {"alpha1": 12.0}
 REDUCED = dict(Tg="stationary", P_T=False, viscous=False)
