@@ -85,7 +85,8 @@ def test_agrees_with_reference_integration(model, kind, p0, e0, direction):
                                               ("critical", ("k_c", "h_c", "n_c")),
                                               ("lode", ("kappa", "k_c")),
                                               ("hardening", ("c_h", "lambda")),
-                                              ("lode_hardening", ("kappa", "c_h"))])
+                                              ("lode_hardening", ("kappa", "c_h")),
+                                              ("lode_dilatancy", ("kappa", "alpha1"))])
 def test_gradient_of_own_parameters_matches_finite_differences(model, names):
     p = _params(model)
     scene = models.make_scene("drained_triaxial", 150.0, 0.8, eps_a_max=0.1, n=21,
@@ -219,3 +220,31 @@ def test_hardening_keeps_the_critical_state_reached_later():
         ratio_h, eps_h = run("hardening", e0, c_h=3.0)
         assert ratio_h == pytest.approx(ratio_c, rel=0.03)
         assert eps_h > 1.5 * eps_c
+
+
+@pytest.mark.parametrize("model", ["lode_hardening", "lode_dilatancy"])
+def test_steady_dilatancy_and_direction(model):
+    """At the steady shear strain `u_s = u_c/g` of each direction, the dilatancy term
+    `tr(d_t u)_added = -a u*:v*` of `lode_dilatancy` (`a ~ g`) is the same in compression
+    and extension, so is its neutral `psi*`: one critical density line; `lode_hardening`'s
+    (`a` direction-blind) is `(1-kappa)/(1+kappa)` times smaller in extension
+    [derived in models/variants/lode_dilatancy.py]."""
+    kappa = 0.25
+    p = _params(model, kappa=kappa, gamma0=0.0)
+    variant = VARIANTS[model]
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        Delta, rho = rng.uniform(1e-3, 4e-3), rng.uniform(1350.0, 1550.0)
+        f = np.sqrt(p.eta1 / p.gamma1)
+        u_c = (1 - p.alpha) * Delta / (p.lambda_ * f * 2e-3)
+        dil = {}
+        for sign in (1.0, -1.0):  # +1: compression (u_a most negative), -1: extension
+            g = 1.0 - sign * kappa
+            n = sign * np.array([1.0, 1.0, -2.0]) / np.sqrt(6.0)
+            u = jnp.asarray(-Delta / 3 + (u_c / g) * n)
+            v = jnp.asarray(1e-5 * n)
+            dil[sign] = float(jnp.sum(variant.strain_rate(u, v, rho, p)))
+        assert dil[1.0] < 0.0  # dilatancy: the elastic compression grows
+        want = 1.0 if model == "lode_dilatancy" else (1 - kappa) / (1 + kappa)
+        # s is regularised at u_s^2 + (1e-4 Delta)^2 (lode.py): ~1e-8 off -1 or +1 here
+        assert dil[-1.0] / dil[1.0] == pytest.approx(want, rel=1e-6)
