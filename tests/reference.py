@@ -55,16 +55,22 @@ def variant_coefficients(u_r, u_a, rho, P, variant):
     p_mean = (1 - P["alpha"]) * B * Delta**1.5  # dw1/dDelta at u_s = 0
     span = P["rho_cp"] - P["rho_lp"]
     rho_c = P["rho_lp"] + span * (1 - np.exp(-((3 * p_mean / P["h_c"]) ** P["n_c"])))
-    a1 = a1 * (1 - P["k_c"] * (rho_c - rho) / span)
+    psi = (rho_c - rho) / span
+    if variant == "lode_saturation":  # tanh written as exponentials, to share nothing
+        x = np.exp(2 * psi / P["psi_s"])
+        a1 = a1 * (1 - P["k_c"] * P["psi_s"] * (x - 1) / (x + 1))
+    else:
+        a1 = a1 * (1 - P["k_c"] * psi)
     if variant == "critical":
         return a1, lam, lam1
     d = u_r - u_a  # u* = (d/3, d/3, -2d/3): det = -2 d^3/27, u_s^2 = 2 d^2/3
     us2 = 2 * d * d / 3 + (1e-4 * Delta) ** 2
     s = 3 * np.sqrt(6) * (-2 * d**3 / 27) / us2**1.5
-    g = 1 + P["kappa"] * s if variant in ("lode", "lode_hardening", "lode_dilatancy") else 1.0
+    g = 1 + P["kappa"] * s if variant in ("lode", "lode_hardening", "lode_dilatancy",
+                                        "lode_saturation") else 1.0
     if variant == "lode":
         return a1, lam * g, lam1
-    assert variant in ("hardening", "lode_hardening", "lode_dilatancy"), variant
+    assert variant in ("hardening", "lode_hardening", "lode_dilatancy", "lode_saturation"), variant
     if variant == "lode_dilatancy":  # the Lode factor on the dilatancy too
         a1 = a1 * g
     # u_s over friction's steady u_c, f = sqrt(eta1/gamma1), times the Lode factor g

@@ -13,7 +13,8 @@ from models.variants import VARIANTS
 
 from . import reference
 
-NEW = ("friction", "critical", "lode", "hardening", "lode_hardening", "lode_dilatancy")
+NEW = ("friction", "critical", "lode", "hardening", "lode_hardening", "lode_dilatancy",
+       "lode_saturation")
 # alpha1 of O(10) makes its term matter (u* ~ 1e-3); k_c, kappa at their defaults
 VALUES = {"alpha1": 12.0}
 REDUCED = dict(Tg="stationary", P_T=False, viscous=False)
@@ -86,7 +87,8 @@ def test_agrees_with_reference_integration(model, kind, p0, e0, direction):
                                               ("lode", ("kappa", "k_c")),
                                               ("hardening", ("c_h", "lambda")),
                                               ("lode_hardening", ("kappa", "c_h")),
-                                              ("lode_dilatancy", ("kappa", "alpha1"))])
+                                              ("lode_dilatancy", ("kappa", "alpha1")),
+                                              ("lode_saturation", ("psi_s", "k_c"))])
 def test_gradient_of_own_parameters_matches_finite_differences(model, names):
     p = _params(model)
     scene = models.make_scene("drained_triaxial", 150.0, 0.8, eps_a_max=0.1, n=21,
@@ -248,3 +250,22 @@ def test_steady_dilatancy_and_direction(model):
         want = 1.0 if model == "lode_dilatancy" else (1 - kappa) / (1 + kappa)
         # s is regularised at u_s^2 + (1e-4 Delta)^2 (lode.py): ~1e-8 off -1 or +1 here
         assert dil[-1.0] / dil[1.0] == pytest.approx(want, rel=1e-6)
+
+
+def test_saturation_bounds_the_dense_dilatancy():
+    """`lode_saturation` [derived in its module]: with `psi_s` far above every `|psi|` the
+    curves are `lode_hardening`'s; with `psi_s` small the dilatancy of dense states no
+    longer grows with density, so the peak strength of a denser specimen grows much less
+    than with the linear law."""
+    def peak(model, e0, **extra):
+        r = _drained(model, 100.0, e0, eps_max=0.3, alpha1=30.0, k_c=3.0, **extra)
+        return float(np.max(np.asarray(r.q))), r
+
+    far = {e0: peak("lode_saturation", e0, psi_s=1e3)[1] for e0 in (0.70, 0.85)}
+    for e0, r in far.items():
+        ref = peak("lode_hardening", e0)[1]
+        np.testing.assert_allclose(np.asarray(r.q), np.asarray(ref.q), rtol=1e-5)
+    linear = peak("lode_hardening", 0.70)[0] - peak("lode_hardening", 0.85)[0]
+    bounded = (peak("lode_saturation", 0.70, psi_s=0.1)[0]
+               - peak("lode_saturation", 0.85, psi_s=0.1)[0])
+    assert linear > 50e3 and abs(bounded) < 0.2 * linear, (linear, bounded)  # 105, -2 kPa

@@ -3,22 +3,32 @@
 `seed` is the model of the seed paper; `alpha1` adds the [later GSH] term by which shear
 sustains compression; `friction`, `critical`, `lode`, `hardening` and `lode_hardening`
 make its transport coefficients functions of the state, one mechanism each
-(`lode_hardening` combines two), and `lode_dilatancy` puts the Lode factor on the
-dilatancy too; each builds on an earlier one (their
-modules derive what each changes). What a variant may change is in `base`. Adding a
-variant is one module defining `VARIANT` plus one line below; the CLI, job checks,
-inference and reports list the variants from `VARIANTS`.
+(`lode_hardening` combines two), `lode_dilatancy` puts the Lode factor on the dilatancy
+too and `lode_saturation` bounds the dilatancy of dense states; each builds on an
+earlier one (their modules derive what each changes). What a variant may change is in
+`base`. Adding a variant is one module defining `VARIANT` plus one line below; the CLI,
+job checks, inference and reports list the variants from `VARIANTS`.
 """
 
 from __future__ import annotations
 
-from . import alpha1, critical, friction, hardening, lode, lode_dilatancy, lode_hardening, seed
+from . import (
+    alpha1,
+    critical,
+    friction,
+    hardening,
+    lode,
+    lode_dilatancy,
+    lode_hardening,
+    lode_saturation,
+    seed,
+)
 from .base import Variant
 
 VARIANTS: dict[str, Variant] = {
     m.VARIANT.name: m.VARIANT
     for m in (seed, alpha1, friction, critical, lode, hardening, lode_hardening,
-              lode_dilatancy)
+              lode_dilatancy, lode_saturation)
 }
 
 

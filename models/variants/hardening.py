@@ -33,8 +33,7 @@ from .friction import pressure_scale, scaled_relaxation
 
 C_H = ParamSpec("c_h", "-", 0.0, float("inf"), 3.0,
                 "slowing of the shear relaxation near steady state, 1/tau ~ (1 + c_h)/(1 + c_h "
-                "u_s/u_c) (variants 'hardening', 'lode_hardening', 'lode_dilatancy'; 0 is "
-                "'critical')",
+                "u_s/u_c) (variant 'hardening' and those built on it; 0 is 'critical')",
                 lower_open=False)
 PARAMS = (*CRITICAL_PARAMS, C_H)
 _US_FLOOR = 1e-12  # keeps d u_s/d u finite at isotropic states (u_s ~ 1e-4 in shear)

@@ -28,9 +28,8 @@ from .critical import PARAMS as CRITICAL_PARAMS
 from .friction import scaled_relaxation
 
 KAPPA = ParamSpec("kappa", "-", 0.0, 1.0, 0.15,
-                  "Lode-angle weakening of extension, 1/tau ~ 1 + kappa s (variants 'lode', "
-                  "'lode_hardening', 'lode_dilatancy')", lower_open=False, upper_open=True,
-                  coordinate="logit")
+                  "Lode-angle weakening of extension, 1/tau ~ 1 + kappa s (variant 'lode' and "
+                  "those built on it)", lower_open=False, upper_open=True, coordinate="logit")
 PARAMS = (*CRITICAL_PARAMS, KAPPA)
 _REG = 1e-4  # s's regularisation, relative to Delta
 
