@@ -69,10 +69,14 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # the compression-only undrained set's: r-hat 1.13, 78 divergences at 300 + 300;
           # the settings that sampled undrained-both lode_hardening to 1 divergence
           "kfs-undrained-hardening": {"warmup": 600, "samples": 1500, "target_accept": 0.99},
-          # leads the same set's whole-test LOO (hardening 16.7 +- 6.4 behind) and failed at
-          # 300 + 300 (r-hat 1.037, ESS 50, 33 divergences): hardening's passing settings
-          "kfs-undrained-lode_hardening": {"warmup": 600, "samples": 1500,
-                                           "target_accept": 0.99}}
+          # leads undrained-both's whole-test LOO (lode_hardening 45.6 +- 27.0 behind) and
+          # failed at 300 + 300 (r-hat 1.022, ESS 166, 11 divergences): the settings that
+          # passed lode_hardening on the same tests
+          "kfs-undrained-both-lode_saturation": {"warmup": 600, "samples": 1500,
+                                                 "target_accept": 0.995}}
+# not longer: kfs-undrained-lode_hardening (leads the compression-only set's LOO, failed at
+# 300 + 300) at 600 + 1500 and 0.99 had not finished 150 warmup iterations in 18 min on 2
+# cores (beside another job for 7 of them); stopped
 # not longer: kfs-joint-hardening at 300 + 900 and target_accept 0.95 ran 165 leapfrog steps
 # per transition in its warmup (1357 s for the first 225 iterations, beside an SBC run):
 # about 2 h for the job on 2 cores; it runs at the default settings
