@@ -14,7 +14,7 @@ from models.variants import VARIANTS
 from . import reference
 
 NEW = ("friction", "critical", "lode", "hardening", "lode_hardening", "lode_dilatancy",
-       "lode_saturation")
+       "lode_saturation", "lode_volume")
 # alpha1 of O(10) makes its term matter (u* ~ 1e-3); k_c, kappa at their defaults
 VALUES = {"alpha1": 12.0}
 REDUCED = dict(Tg="stationary", P_T=False, viscous=False)
@@ -88,7 +88,8 @@ def test_agrees_with_reference_integration(model, kind, p0, e0, direction):
                                               ("hardening", ("c_h", "lambda")),
                                               ("lode_hardening", ("kappa", "c_h")),
                                               ("lode_dilatancy", ("kappa", "alpha1")),
-                                              ("lode_saturation", ("psi_s", "k_c"))])
+                                              ("lode_saturation", ("psi_s", "k_c")),
+                                              ("lode_volume", ("kappa", "lambda1"))])
 def test_gradient_of_own_parameters_matches_finite_differences(model, names):
     p = _params(model)
     scene = models.make_scene("drained_triaxial", 150.0, 0.8, eps_a_max=0.1, n=21,
@@ -269,3 +270,35 @@ def test_saturation_bounds_the_dense_dilatancy():
     bounded = (peak("lode_saturation", 0.70, psi_s=0.1)[0]
                - peak("lode_saturation", 0.85, psi_s=0.1)[0])
     assert linear > 50e3 and abs(bounded) < 0.2 * linear, (linear, bounded)  # 105, -2 kPa
+
+
+def test_lode_volume_one_neutral_line():
+    """`lode_volume` [derived in its module]: at each direction's steady `u_s = u_c/g`
+    under isochoric shear, `d_t Delta` (dilatancy minus volumetric relaxation) in
+    extension is `(1-kappa)/(1+kappa)` times that in compression at any `Delta`, `rho`,
+    whatever its sign: one neutral line, a smaller rate beyond it. In `lode_hardening`
+    the two have opposite signs at some states (the loose TMU11 case)."""
+    kappa = 0.25
+    rng = np.random.default_rng(13)
+    signs = {}
+    for model in ("lode_volume", "lode_hardening"):
+        p = _params(model, kappa=kappa, gamma0=0.0, k_c=3.0)
+        terms = Terms(model=model, **REDUCED)
+        f = np.sqrt(p.eta1 / p.gamma1)
+        signs[model] = []
+        for _ in range(12):
+            Delta, rho = rng.uniform(1e-3, 4e-3), rng.uniform(1300.0, 1600.0)
+            u_c = (1 - p.alpha) * Delta / (p.lambda_ * f * 2e-3)
+            rate = {}
+            for sign in (1.0, -1.0):  # +1 compression, -1 extension
+                n = sign * np.array([1.0, 1.0, -2.0]) / np.sqrt(6.0)
+                u = jnp.asarray(-Delta / 3 + (u_c / (1.0 - sign * kappa)) * n)
+                v = jnp.asarray(1e-5 * n)
+                T_g = float(models.transport.Tg_stationary(v, p))
+                du = rates.elastic_strain_rate(u, v, rho, T_g, p, terms)
+                rate[sign] = -float(jnp.sum(du))  # d_t Delta
+            signs[model].append(np.sign(rate[1.0]) != np.sign(rate[-1.0]))
+            if model == "lode_volume":
+                assert rate[-1.0] / rate[1.0] == pytest.approx((1 - kappa) / (1 + kappa),
+                                                               rel=1e-6)
+    assert not any(signs["lode_volume"]) and any(signs["lode_hardening"])

@@ -4,10 +4,11 @@
 sustains compression; `friction`, `critical`, `lode`, `hardening` and `lode_hardening`
 make its transport coefficients functions of the state, one mechanism each
 (`lode_hardening` combines two), `lode_dilatancy` puts the Lode factor on the dilatancy
-too and `lode_saturation` bounds the dilatancy of dense states; each builds on an
-earlier one (their modules derive what each changes). What a variant may change is in
-`base`. Adding a variant is one module defining `VARIANT` plus one line below; the CLI,
-job checks, inference and reports list the variants from `VARIANTS`.
+too, `lode_volume` divides the volumetric relaxation by it and `lode_saturation` bounds
+the dilatancy of dense states; each builds on an earlier one (their modules derive what
+each changes). What a variant may change is in `base`. Adding a variant is one module
+defining `VARIANT` plus one line below; the CLI, job checks, inference and reports list
+the variants from `VARIANTS`.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from . import (
     lode_dilatancy,
     lode_hardening,
     lode_saturation,
+    lode_volume,
     seed,
 )
 from .base import Variant
@@ -28,7 +30,7 @@ from .base import Variant
 VARIANTS: dict[str, Variant] = {
     m.VARIANT.name: m.VARIANT
     for m in (seed, alpha1, friction, critical, lode, hardening, lode_hardening,
-              lode_dilatancy, lode_saturation)
+              lode_dilatancy, lode_saturation, lode_volume)
 }
 
 
