@@ -66,6 +66,9 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # critical): the settings that passed hardening on the same tests
           "kfs-oedometer-critical": {"warmup": 1000, "samples": 3000, "target_accept": 0.99},
           "kfs-oedometer-lode": {"warmup": 1000, "samples": 3000, "target_accept": 0.99},
+          # leads the set's LOO by 2.2 +- 7.5 over critical; r-hat 1.021, ESS 94 at 300 + 300
+          "kfs-oedometer-lode_saturation": {"warmup": 1000, "samples": 3000,
+                                            "target_accept": 0.99},
           # the compression-only undrained set's: r-hat 1.13, 78 divergences at 300 + 300;
           # the settings that sampled undrained-both lode_hardening to 1 divergence
           "kfs-undrained-hardening": {"warmup": 600, "samples": 1500, "target_accept": 0.99},
