@@ -33,6 +33,7 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from ..params import Params
+from . import lode_hardening
 from .base import Variant, alpha1_terms
 from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, dilatancy_coefficient
 from .lode import lode_factor
@@ -51,6 +52,6 @@ VARIANT = Variant(
     "too: one critical density line in compression and extension",
     strain_rate=strain_rate, stress=stress, relaxation=relaxation,
     uses=("alpha1",), params=PARAMS,
-    free=("B0", "xi", "lambda", "lambda1", "alpha1", "k_c", "h_c", "kappa", "c_h"),
+    free=lode_hardening.VARIANT.free,
     priors=DILATANCY_PRIOR, coordinates=DILATANCY_COORDINATES,
 )

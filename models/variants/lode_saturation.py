@@ -34,16 +34,15 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from ..params import INF, Params, ParamSpec
+from . import lode_hardening
 from .base import Variant, alpha1_terms
 from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, state_parameter
 from .friction import pressure_scale
-from .lode_hardening import PARAMS as LODE_HARDENING_PARAMS
-from .lode_hardening import relaxation
 
 PSI_S = ParamSpec("psi_s", "-", 0.0, INF, 0.3,
                   "state parameter at which the dilatancy saturates, 1 - k_c psi_s "
                   "tanh(psi/psi_s) (variant 'lode_saturation'; inf is 'lode_hardening')")
-PARAMS = (*LODE_HARDENING_PARAMS, PSI_S)
+PARAMS = (*lode_hardening.PARAMS, PSI_S)
 
 
 def saturating_coefficient(u: Array, rho: ArrayLike, p: Params) -> Array:
@@ -58,8 +57,8 @@ strain_rate, stress = alpha1_terms(saturating_coefficient)
 VARIANT = Variant(
     "lode_saturation", "lode_hardening with the dilatancy factor 1 - k_c psi_s tanh(psi/"
     "psi_s): linear near the critical line, bounded for dense states",
-    strain_rate=strain_rate, stress=stress, relaxation=relaxation,
+    strain_rate=strain_rate, stress=stress, relaxation=lode_hardening.relaxation,
     uses=("alpha1",), params=PARAMS,
-    free=("B0", "xi", "lambda", "lambda1", "alpha1", "k_c", "h_c", "kappa", "c_h", "psi_s"),
+    free=(*lode_hardening.VARIANT.free, "psi_s"),
     priors=DILATANCY_PRIOR, coordinates=DILATANCY_COORDINATES,
 )

@@ -49,6 +49,6 @@ VARIANT = Variant(
     "of dilatancy for both directions, dense states dilating less in extension",
     strain_rate=strain_rate, stress=stress, relaxation=relaxation,
     uses=("alpha1",), params=lode_hardening.PARAMS,
-    free=("B0", "xi", "lambda", "lambda1", "alpha1", "k_c", "h_c", "kappa", "c_h"),
+    free=lode_hardening.VARIANT.free,
     priors=DILATANCY_PRIOR, coordinates=DILATANCY_COORDINATES,
 )
