@@ -72,8 +72,8 @@ def variant_coefficients(u_r, u_a, rho, P, variant):
         return a1, lam * g, lam1
     assert variant in ("hardening", "lode_hardening", "lode_dilatancy", "lode_saturation",
                        "lode_volume"), variant
-    if variant == "lode_volume":  # a Lode factor of its own divides 1/tau1
-        lam1 = lam1 / (1 + P["kappa_v"] * s)
+    if variant == "lode_volume":  # the Lode factor divides 1/tau1
+        lam1 = lam1 / g
     if variant == "lode_dilatancy":  # the Lode factor on the dilatancy too
         a1 = a1 * g
     # u_s over friction's steady u_c, f = sqrt(eta1/gamma1), times the Lode factor g

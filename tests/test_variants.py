@@ -89,7 +89,7 @@ def test_agrees_with_reference_integration(model, kind, p0, e0, direction):
                                               ("lode_hardening", ("kappa", "c_h")),
                                               ("lode_dilatancy", ("kappa", "alpha1")),
                                               ("lode_saturation", ("psi_s", "k_c")),
-                                              ("lode_volume", ("kappa_v", "lambda1"))])
+                                              ("lode_volume", ("kappa", "lambda1"))])
 def test_gradient_of_own_parameters_matches_finite_differences(model, names):
     p = _params(model)
     scene = models.make_scene("drained_triaxial", 150.0, 0.8, eps_a_max=0.1, n=21,
@@ -273,8 +273,7 @@ def test_saturation_bounds_the_dense_dilatancy():
 
 
 def test_lode_volume_one_neutral_line():
-    """`lode_volume` at `kappa_v = kappa` [derived in its module]: at each direction's
-    steady `u_s = u_c/g`
+    """`lode_volume` [derived in its module]: at each direction's steady `u_s = u_c/g`
     under isochoric shear, `d_t Delta` (dilatancy minus volumetric relaxation) in
     extension is `(1-kappa)/(1+kappa)` times that in compression at any `Delta`, `rho`,
     whatever its sign: one neutral line, a smaller rate beyond it. In `lode_hardening`
@@ -283,8 +282,7 @@ def test_lode_volume_one_neutral_line():
     rng = np.random.default_rng(13)
     signs = {}
     for model in ("lode_volume", "lode_hardening"):
-        tied = {"kappa_v": kappa} if model == "lode_volume" else {}
-        p = _params(model, kappa=kappa, gamma0=0.0, k_c=3.0, **tied)
+        p = _params(model, kappa=kappa, gamma0=0.0, k_c=3.0)
         terms = Terms(model=model, **REDUCED)
         f = np.sqrt(p.eta1 / p.gamma1)
         signs[model] = []
