@@ -28,6 +28,7 @@ REQUIRED = object()  # the default of a key that must be given
 _LOG_ALPHA1 = ", ".join(f"`{n}`" for n, v in VARIANTS.items()
                         if v.coordinates.get("alpha1") == "log")
 
+
 @dataclass(frozen=True)
 class Key:
     """One key of an input file: its type, unit, default (or `REQUIRED`) and meaning."""

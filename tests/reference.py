@@ -66,12 +66,10 @@ def variant_coefficients(u_r, u_a, rho, P, variant):
     d = u_r - u_a  # u* = (d/3, d/3, -2d/3): det = -2 d^3/27, u_s^2 = 2 d^2/3
     us2 = 2 * d * d / 3 + (1e-4 * Delta) ** 2
     s = 3 * np.sqrt(6) * (-2 * d**3 / 27) / us2**1.5
-    g = 1 + P["kappa"] * s if variant in ("lode", "lode_hardening", "lode_dilatancy",
-                                        "lode_saturation", "lode_volume") else 1.0
+    g = 1 + P["kappa"] * s if variant.startswith("lode") else 1.0
     if variant == "lode":
         return a1, lam * g, lam1
-    assert variant in ("hardening", "lode_hardening", "lode_dilatancy", "lode_saturation",
-                       "lode_volume"), variant
+    assert variant == "hardening" or variant.startswith("lode_"), variant
     if variant == "lode_volume":  # the Lode factor divides 1/tau1
         lam1 = lam1 / g
     if variant == "lode_dilatancy":  # the Lode factor on the dilatancy too

@@ -173,6 +173,15 @@ def test_variant_parameters_registered_and_checked():
     assert float(p.with_values({"k_c": 2.0}).value("k_c")) == 2.0
 
 
+def _steady_shear(p, Delta, sign, g):
+    """Isochoric shear along `u*` at `u_s = u_c/g` (`u_c` of `friction`, f = sqrt(eta1/
+    gamma1)): the principal `u` and `v`; `sign` +1 compression (u_a most negative)."""
+    f = np.sqrt(p.eta1 / p.gamma1)
+    u_c = (1 - p.alpha) * Delta / (p.lambda_ * f * 2e-3)
+    n = sign * np.array([1.0, 1.0, -2.0]) / np.sqrt(6.0)  # unit deviator
+    return jnp.asarray(-Delta / 3 + (u_c / g) * n), jnp.asarray(1e-5 * n)
+
+
 @pytest.mark.parametrize(("model", "kappa", "sign"), [("hardening", 0.0, 1.0),
                                                      ("lode_hardening", 0.25, 1.0),
                                                      ("lode_hardening", 0.25, -1.0)])
@@ -191,13 +200,9 @@ def test_hardening_shear_law_closed_form(model, kappa, sign):
         p = _params(model, gamma0=0.0, **extra)
         terms = Terms(model=model, **REDUCED)
         for x_want in rng.uniform(0.05, 1.5, 8):
-            Delta = rng.uniform(1e-3, 4e-3)
-            f = np.sqrt(p.eta1 / p.gamma1)
-            u_c = (1 - p.alpha) * Delta / (p.lambda_ * f * 2e-3)
-            n = sign * np.array([1.0, 1.0, -2.0]) / np.sqrt(6.0)  # unit deviator
-            u = jnp.asarray(-Delta / 3 + x_want * u_c * n)
+            u, v = _steady_shear(p, rng.uniform(1e-3, 4e-3), sign, 1.0 / x_want)
             assert float(steady_shear_ratio(u, p)) == pytest.approx(x_want, rel=1e-9)
-            v = jnp.asarray(1e-5 * n)  # v_ll = 0, v_s = 1e-5
+            n = np.asarray(v) / 1e-5  # v_ll = 0, v_s = 1e-5
             T_g = float(models.transport.Tg_stationary(v, p))
             du = rates.elastic_strain_rate(u, v, 1500.0, T_g, p, terms)
             dus = float(jnp.dot(du, n))  # d u_s/dt along u*
@@ -238,14 +243,9 @@ def test_steady_dilatancy_and_direction(model):
     rng = np.random.default_rng(11)
     for _ in range(5):
         Delta, rho = rng.uniform(1e-3, 4e-3), rng.uniform(1350.0, 1550.0)
-        f = np.sqrt(p.eta1 / p.gamma1)
-        u_c = (1 - p.alpha) * Delta / (p.lambda_ * f * 2e-3)
         dil = {}
         for sign in (1.0, -1.0):  # +1: compression (u_a most negative), -1: extension
-            g = 1.0 - sign * kappa
-            n = sign * np.array([1.0, 1.0, -2.0]) / np.sqrt(6.0)
-            u = jnp.asarray(-Delta / 3 + (u_c / g) * n)
-            v = jnp.asarray(1e-5 * n)
+            u, v = _steady_shear(p, Delta, sign, 1.0 - sign * kappa)
             dil[sign] = float(jnp.sum(variant.strain_rate(u, v, rho, p)))
         assert dil[1.0] < 0.0  # dilatancy: the elastic compression grows
         want = 1.0 if model == "lode_dilatancy" else (1 - kappa) / (1 + kappa)
@@ -284,16 +284,12 @@ def test_lode_volume_one_neutral_line():
     for model in ("lode_volume", "lode_hardening"):
         p = _params(model, kappa=kappa, gamma0=0.0, k_c=3.0)
         terms = Terms(model=model, **REDUCED)
-        f = np.sqrt(p.eta1 / p.gamma1)
         signs[model] = []
         for _ in range(12):
             Delta, rho = rng.uniform(1e-3, 4e-3), rng.uniform(1300.0, 1600.0)
-            u_c = (1 - p.alpha) * Delta / (p.lambda_ * f * 2e-3)
             rate = {}
             for sign in (1.0, -1.0):  # +1 compression, -1 extension
-                n = sign * np.array([1.0, 1.0, -2.0]) / np.sqrt(6.0)
-                u = jnp.asarray(-Delta / 3 + (u_c / (1.0 - sign * kappa)) * n)
-                v = jnp.asarray(1e-5 * n)
+                u, v = _steady_shear(p, Delta, sign, 1.0 - sign * kappa)
                 T_g = float(models.transport.Tg_stationary(v, p))
                 du = rates.elastic_strain_rate(u, v, rho, T_g, p, terms)
                 rate[sign] = -float(jnp.sum(du))  # d_t Delta

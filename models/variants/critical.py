@@ -25,6 +25,8 @@ unchanged.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import jax
 import jax.numpy as jnp
 from jax import Array
@@ -62,9 +64,16 @@ def state_parameter(u: Array, rho: ArrayLike, p: Params) -> Array:
     return rise - (rho - p.rho_lp) / (p.rho_cp - p.rho_lp)
 
 
-def dilatancy_coefficient(u: Array, rho: ArrayLike, p: Params) -> Array:
-    """`alpha1 (Delta_r/Delta) (1 - k_c psi)`."""
-    return p.alpha1 * pressure_scale(u) * (1.0 - p.extra["k_c"] * state_parameter(u, rho, p))
+def linear_factor(psi: Array, p: Params) -> Array:
+    """`1 - k_c psi`: dilatancy proportional to the distance from the critical line."""
+    return 1.0 - p.extra["k_c"] * psi
+
+
+def dilatancy_coefficient(u: Array, rho: ArrayLike, p: Params,
+                          factor: Callable[[Array, Params], Array] = linear_factor) -> Array:
+    """`alpha1 (Delta_r/Delta) F(psi)`, `F = 1 - k_c psi` here (a later variant may give
+    its own law of `psi`)."""
+    return p.alpha1 * pressure_scale(u) * factor(state_parameter(u, rho, p), p)
 
 
 strain_rate, stress = alpha1_terms(dilatancy_coefficient)

@@ -29,15 +29,15 @@ relaxation rates stay non-negative and the energy is unchanged, so the dissipati
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax.numpy as jnp
 from jax import Array
-from jax.typing import ArrayLike
 
 from ..params import INF, Params, ParamSpec
 from . import lode_hardening
 from .base import Variant, alpha1_terms
-from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, state_parameter
-from .friction import pressure_scale
+from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, dilatancy_coefficient
 
 PSI_S = ParamSpec("psi_s", "-", 0.0, INF, 0.3,
                   "state parameter at which the dilatancy saturates, 1 - k_c psi_s "
@@ -45,14 +45,13 @@ PSI_S = ParamSpec("psi_s", "-", 0.0, INF, 0.3,
 PARAMS = (*lode_hardening.PARAMS, PSI_S)
 
 
-def saturating_coefficient(u: Array, rho: ArrayLike, p: Params) -> Array:
-    """`alpha1 (Delta_r/Delta) (1 - k_c psi_s tanh(psi/psi_s))`."""
+def saturating_factor(psi: Array, p: Params) -> Array:
+    """`1 - k_c psi_s tanh(psi/psi_s)`."""
     psi_s = p.extra["psi_s"]
-    psi = state_parameter(u, rho, p)
-    return p.alpha1 * pressure_scale(u) * (1.0 - p.extra["k_c"] * psi_s * jnp.tanh(psi / psi_s))
+    return 1.0 - p.extra["k_c"] * psi_s * jnp.tanh(psi / psi_s)
 
 
-strain_rate, stress = alpha1_terms(saturating_coefficient)
+strain_rate, stress = alpha1_terms(partial(dilatancy_coefficient, factor=saturating_factor))
 
 VARIANT = Variant(
     "lode_saturation", "lode_hardening with the dilatancy factor 1 - k_c psi_s tanh(psi/"
