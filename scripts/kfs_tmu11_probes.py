@@ -1,7 +1,11 @@
 """TMU11 at the posterior medians of `kfs-undrained-both-lode_hardening`: the probes
 quoted in reports/kfs/README.md ("TMU11 with the accurate integrator"), written to
 `reports/kfs/tmu11_probes.csv`. Kvaerno5 at rtol 1e-7 (an implicit reference), about
-3 minutes on one core:
+3 minutes on one core. Also `reports/kfs/neutral_line.csv`: at the medians of the
+undrained-both runs, the neutral `c* = 3 lambda1 f/(alpha1 F(psi))` of steady shear
+(`F` the variant's psi factor) at the loose and dense `psi` of TMU11 and TMU7 and the
+steady `u_s/Delta = (1-alpha)/(lambda Delta_r f g)` of each direction
+(`models/variants/lode_saturation.py`):
 
     .venv/bin/python scripts/kfs_tmu11_probes.py
 """
@@ -28,6 +32,35 @@ from pipeline.calibration.job import load_job  # noqa: E402
 
 JOB = "kfs-undrained-both-lode_hardening"
 REFERENCE = SolverConfig("kvaerno5", rtol=1e-7, atol=1e-10)
+
+
+def neutral_line() -> None:
+    from models.variants.friction import DELTA_REF
+
+    rows = []
+    for job_name in ("kfs-undrained-both-lode_hardening", "kfs-undrained-both-lode_saturation"):
+        job = load_job(ROOT / "data" / "jobs" / job_name / "job.toml")
+        fit = json.loads((ROOT / "reports" / "kfs" / job_name / "params_fitted.json").read_text())
+        base = {**build_problem(job).base.to_dict(),
+                **{k: v["median"] for k, v in fit["parameters"].items()}}
+        p = families.make(job.model, base)
+        f = float(np.sqrt(p.eta1 / p.gamma1))
+        kappa, k_c = base["kappa"], base["k_c"]
+        psi_s = base.get("psi_s", np.inf)
+        for psi in (-0.2, -0.53):
+            factor = 1 - k_c * (psi if np.isinf(psi_s) else psi_s * np.tanh(psi / psi_s))
+            rows.append({"job": job_name, "quantity": "neutral u_s/Delta", "psi": psi,
+                         "value": 3 * float(p.lambda1) * f / (float(p.alpha1) * factor)})
+        for direction, g in (("compression", 1 - kappa), ("extension", 1 + kappa)):
+            rows.append({"job": job_name, "quantity": f"steady u_s/Delta, {direction}",
+                         "psi": np.nan, "value": (1 - float(p.alpha))
+                         / (float(p.lambda_) * DELTA_REF * f * g)})
+    out = ROOT / "reports" / "kfs" / "neutral_line.csv"
+    tmp = out.with_suffix(".tmp")
+    pd.DataFrame(rows).to_csv(tmp, index=False, float_format="%.4g")
+    tmp.replace(out)
+    print(pd.DataFrame(rows).to_string(index=False))
+    print(f"wrote {out.relative_to(ROOT)}")
 
 
 def main() -> None:
@@ -74,4 +107,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    neutral_line()
     main()
