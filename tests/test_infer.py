@@ -279,3 +279,95 @@ def test_slowest_names_the_fewest_effective_draws_first():
     assert [r["parameter"] for r in rows] == ["k_c", "lambda1", "B0"]
     assert rows[1] == {"parameter": "lambda1", "ess_bulk": 26.0, "r_hat": 1.083}
     assert slowest_text(rows[1:2]) == "lambda1 (ESS 26, r-hat 1.083)"
+
+
+def test_a_function_traced_once_is_replayed_per_shape_inside_transformations():
+    """`TracedOnce` keeps one traced program per argument shape and replays it at the top
+    level, under `jit`, `vmap` and `grad` alike; a second shape gets its own program."""
+    import jax
+
+    from pipeline.calibration.infer import TracedOnce
+
+    calls = []
+
+    def fun(x, data):
+        calls.append(x.shape)  # Python runs only while tracing
+        return jnp.sum(jnp.sin(x) * data["w"]), jnp.cos(x)
+
+    traced = TracedOnce(fun)
+    x, w = jnp.linspace(0.1, 0.9, 3), jnp.array([1.0, 2.0, 3.0])
+    value, cos = traced(x, {"w": w})
+    assert float(value) == pytest.approx(float(jnp.sum(jnp.sin(x) * w)), rel=1e-15)
+    np.testing.assert_allclose(cos, jnp.cos(x), rtol=1e-15)
+    grad = jax.jit(jax.grad(lambda x: traced(x, {"w": w})[0]))(x)
+    np.testing.assert_allclose(grad, jnp.cos(x) * w, rtol=1e-14)
+    batched = jax.vmap(lambda x: traced(x, {"w": w})[0])(jnp.stack([x, 2 * x]))
+    np.testing.assert_allclose(batched, [jnp.sum(jnp.sin(s * x) * w) for s in (1, 2)],
+                               rtol=1e-14)
+    assert calls == [(3,)]
+    traced(jnp.ones(2), {"w": jnp.ones(2)})
+    assert calls == [(3,), (2,)]
+
+
+@pytest.mark.slow
+def test_the_shared_potential_and_its_gradient_are_the_direct_ones(tmp_path):
+    """The potential that the MAP and the sampler share (its data as arguments, its
+    gradient through the compiled value and gradient) against `make_potential`'s own,
+    differentiated directly, at two points, one of them inside `vmap` (the vectorised
+    chains)."""
+    import jax
+
+    from models.likelihood import make_potential
+    from pipeline.calibration.infer import _shared_potential, build_problem
+    from pipeline.calibration.job import load_job
+
+    shutil.copy(BUNDLED / "drained_200kpa.csv", tmp_path)
+    (tmp_path / "job.toml").write_text(JOB.format(out=tmp_path / "out"))
+    prob = build_problem(load_job(tmp_path / "job.toml"))
+    scenes = [scene for scene, _ in prob.groups]
+    differentiable, value_and_grad = _shared_potential(
+        prob.spec, tuple(tuple(i) for _, i in prob.groups))
+    direct = jax.jit(jax.value_and_grad(make_potential(prob.spec, prob.base, prob.groups,
+                                                       prob.obs)))
+    points = [{"z_lambda": jnp.log(95.0), "z_lambda1": jnp.log(11.0 / 95.0),
+               "log_sigma_q": jnp.log(3.0), "log_sigma_v": jnp.log(5e-4)}]
+    points.append({k: v + 0.05 for k, v in points[0].items()})
+    for z in points:
+        v0, g0 = direct(z)
+        v1, g1 = value_and_grad(z, prob.base, scenes, prob.obs)
+        assert float(v1) == pytest.approx(float(v0), rel=1e-12)
+        for k in z:
+            assert float(g1[k]) == pytest.approx(float(g0[k]), rel=1e-9, abs=1e-9)
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *points)
+    grads = jax.vmap(jax.grad(lambda z: differentiable(z, prob.base, scenes, prob.obs)))(
+        stacked)
+    for i, z in enumerate(points):
+        _, g0 = direct(z)
+        for k in z:
+            assert float(grads[k][i]) == pytest.approx(float(g0[k]), rel=1e-9, abs=1e-9)
+
+
+def test_a_sampler_compiled_ahead_draws_what_the_ordinary_one_draws():
+    """`Sampler.compile_ahead` (traced with placeholder arguments, compiled in a thread
+    while the caller goes on) gives the same transitions as the program compiled at the
+    first `run`; a standard normal stands in for a potential."""
+    import jax
+
+    from pipeline.calibration.nuts import Sampler
+
+    def gen(scale):
+        return lambda w: 0.5 * jnp.sum((w / scale) ** 2)
+
+    draws = []
+    for ahead in (False, True):
+        sampler = Sampler(gen, warmup=20, chains=2, target_accept=0.8, max_tree_depth=5,
+                          parallel=False)
+        key = jax.random.PRNGKey(3)
+        if ahead:
+            sampler.compile_ahead(3, key, (jnp.ones(3),), 30)
+        w0 = np.array([[0.1, -0.2, 0.3], [0.4, 0.0, -0.1]])
+        state = sampler.init(w0, 0.5 * np.sum(w0**2, axis=1), w0, key, (jnp.full(3, 2.0),))
+        state, d = sampler.run(state, (jnp.full(3, 2.0),), 30)
+        draws.append(d.z)
+        assert ahead == ("Compiled" in type(sampler._runs[30]).__name__)
+    np.testing.assert_array_equal(draws[0], draws[1])

@@ -159,10 +159,11 @@ class Objective:
     free pool thread). The sampler differentiates the potential itself (README,
     "Calibration")."""
 
-    def __init__(self, potential, keys: list[str], *args):
+    def __init__(self, potential, keys: list[str], *args, value_and_grad: bool = False):
         self.keys = keys
         self.args = args  # the potential's other arguments (data), traced: one compilation
-        self._vg = _value_and_grad(potential)
+        # `value_and_grad`: `potential` is already its compiled value and gradient
+        self._vg = potential if value_and_grad else _value_and_grad(potential)
         self.edges: list[str] = []  # coordinates where the last Hessian met a jump
 
     def latent(self, x: np.ndarray) -> dict:
@@ -455,17 +456,80 @@ def parallel_chains(prob: Problem) -> bool:
     return all(solver_for(prob.spec, scene).name == "rk4" for scene, _ in prob.groups)
 
 
+class TracedOnce:
+    """`fun` traced once per shape of its arguments, then replayed from its program.
+
+    JAX keeps a jitted function's traced program for calls at the top level, but traces
+    it again inside another transformation's trace (the sampler's `pmap`): the bundled
+    job's value and gradient took 5.7 s to trace, twice per run, in a run of 48 s whose
+    compiled programs were all in the persistent cache. Replaying the traced program
+    (its equations bound again, no Python and no differentiation) took 1.5 s."""
+
+    def __init__(self, fun):
+        self.fun = fun
+        self._programs: dict = {}
+
+    def __call__(self, *args):
+        import jax
+        from jax.extend.core import jaxpr_as_fun
+
+        leaves, tree = jax.tree.flatten(args)
+        shapes = tuple(jax.ShapeDtypeStruct(x.shape, x.dtype,
+                                            weak_type=getattr(jax.typeof(x), "weak_type", False))
+                       for x in leaves)
+        key = (tree, tuple((s.shape, s.dtype, s.weak_type) for s in shapes))
+        if key not in self._programs:
+            program, out = jax.make_jaxpr(self.fun, return_shape=True)(
+                *jax.tree.unflatten(tree, shapes))
+            self._programs[key] = (jaxpr_as_fun(program), jax.tree.structure(out))
+        program, out_tree = self._programs[key]
+        return jax.tree.unflatten(out_tree, program(*leaves))
+
+
 @lru_cache(maxsize=8)
+def _shared_potential(spec, idx: tuple[tuple[int, ...], ...]):
+    """The problem's potential as a function of `(latent, base, scenes, obs)`, and its
+    compiled value and gradient, one pair per problem structure.
+
+    The potential differentiates through its value and gradient (`custom_vjp`), traced
+    once (`TracedOnce`) for the MAP and the sampler together. The data are arguments: a
+    second data set of the same shape reuses the MAP's compiled program too."""
+    import jax
+
+    from models.likelihood import make_potential
+
+    def potential(latent, base, scenes, obs):
+        return make_potential(spec, base, list(zip(scenes, idx, strict=True)), obs)(latent)
+
+    traced = TracedOnce(jax.value_and_grad(potential))
+    value_and_grad = jax.jit(traced)
+
+    @jax.custom_vjp
+    def differentiable(latent, base, scenes, obs):
+        return traced(latent, base, scenes, obs)[0]
+
+    def forward(latent, base, scenes, obs):
+        return traced(latent, base, scenes, obs)
+
+    def backward(grad, cotangent):  # the data carry no gradient
+        return jax.tree.map(lambda g: cotangent * g, grad), None, None, None
+
+    differentiable.defvjp(forward, backward)
+    return differentiable, value_and_grad
+
+
 def _potential_gen(spec, idx: tuple[tuple[int, ...], ...], names: tuple[str, ...]):
     """The sampler's potential of a whitened position, built from its arguments (the
     problem's parameters, scenes, observations and whitening): one function per problem
     structure, so that the sampler's compiled programs are shared."""
-    from models.likelihood import make_potential
+    return _whitened_gen(_shared_potential(spec, idx)[0], names)
 
+
+@lru_cache(maxsize=8)
+def _whitened_gen(potential, names: tuple[str, ...]):
     def gen(base, scenes, obs, x_map, L):
-        potential = make_potential(spec, base, list(zip(scenes, idx, strict=True)), obs)
         to_latent = _whitening(names, x_map, L)
-        return lambda w: potential(to_latent(w))
+        return lambda w: potential(to_latent(w), base, scenes, obs)
 
     return gen
 
@@ -508,7 +572,6 @@ def run_job(job: Job, progress: bool = True) -> Path:
     import jax
     import jax.numpy as jnp
 
-    from models.likelihood import make_potential
     from pipeline.calibration.nuts import sampler_for
 
     prob = build_problem(job)
@@ -525,10 +588,20 @@ def run_job(job: Job, progress: bool = True) -> Path:
     t0 = time.perf_counter()
     key = jax.random.PRNGKey(job.seed)
     k_map, k_mcmc, k_pp = jax.random.split(key, 3)
-    potential = make_potential(prob.spec, prob.base, prob.groups, prob.obs)
-    obj = Objective(potential, latent_keys(prob))
+    idx = tuple(tuple(i) for _, i in prob.groups)
+    # the data are arguments of the compiled programs, not constants: one per shape
+    scenes = [scene for scene, _ in prob.groups]
+    obj = Objective(_shared_potential(prob.spec, idx)[1], latent_keys(prob), prob.base,
+                    scenes, prob.obs, value_and_grad=True)
     map_steps = int(job.setting("map_steps"))
+    gen = _potential_gen(prob.spec, idx, tuple(obj.keys))
+    sampler = sampler_for(gen, job.warmup, job.chains, float(job.setting("target_accept")),
+                          int(job.setting("max_tree_depth")), parallel=parallel_chains(prob))
+    chunk = int(job.setting("chunk") or max(50, job.samples // 4))
     if ckpt is None:
+        d = len(obj.keys)  # its program compiles while the MAP runs (placeholder point)
+        sampler.compile_ahead(d, k_mcmc, (prob.base, scenes, prob.obs, jnp.zeros(d),
+                                          jnp.eye(d)), min(chunk, job.warmup))
         if progress:
             print(f"[{job.name}] MAP: prior screening, {map_steps} Adam steps and Newton from "
                   "the best starts", flush=True)
@@ -558,13 +631,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
     # which otherwise forced small steps and trees of depth 8 in the early warmup
     names, x_map, L = _laplace(ckpt)
     to_latent = _whitening(names, x_map, L)
-    gen = _potential_gen(prob.spec, tuple(tuple(idx) for _, idx in prob.groups), tuple(names))
-    sampler = sampler_for(gen, job.warmup, job.chains, float(job.setting("target_accept")),
-                          int(job.setting("max_tree_depth")), parallel=parallel_chains(prob))
-    # the sampler's arguments, not constants of its program: one compilation per shape
-    args = (prob.base, [scene for scene, _ in prob.groups], prob.obs, jnp.asarray(x_map),
-            jnp.asarray(L))
-    chunk = int(job.setting("chunk") or max(50, job.samples // 4))
+    args = (prob.base, scenes, prob.obs, jnp.asarray(x_map), jnp.asarray(L))
     if ckpt["state"] is None:
         start = ckpt["start"]
         state = sampler.init(start["w"], start["potential"], start["grad"], k_mcmc, args)
