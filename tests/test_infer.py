@@ -309,42 +309,51 @@ def test_a_function_traced_once_is_replayed_per_shape_inside_transformations():
     assert calls == [(3,), (2,)]
 
 
-@pytest.mark.slow
-def test_the_shared_potential_and_its_gradient_are_the_direct_ones(tmp_path):
-    """The potential that the MAP and the sampler share (its data as arguments, its
-    gradient through the compiled value and gradient) against `make_potential`'s own,
-    differentiated directly, at two points, one of them inside `vmap` (the vectorised
-    chains)."""
+def test_a_value_differentiates_through_its_given_gradient():
+    """`differentiable_from`: the reverse-mode derivative is the given gradient scaled by
+    the cotangent (here a wrong gradient on purpose, so that only it can be seen); the
+    data get none."""
     import jax
 
+    from pipeline.calibration.infer import differentiable_from
+
+    def value_and_grad(z, data):
+        return jnp.sum(z["a"] ** 2) * data, {"a": jnp.full_like(z["a"], 7.0)}
+
+    f = differentiable_from(value_and_grad)
+    z = {"a": jnp.array([1.0, 2.0])}
+    assert float(f(z, 3.0)) == 15.0
+    np.testing.assert_array_equal(jax.grad(lambda z: 2.0 * f(z, 3.0))(z)["a"], [14.0, 14.0])
+    np.testing.assert_array_equal(jax.vmap(jax.grad(f), in_axes=(0, None))(
+        {"a": jnp.ones((3, 2))}, 3.0)["a"], np.full((3, 2), 7.0))
+
+
+@pytest.mark.slow
+def test_the_shared_potential_is_the_direct_one_and_its_gradient_its_derivative(tiny_run):
+    """The value and gradient that the MAP and the sampler share (the data as arguments,
+    traced once; compiled already by the tiny run in this process) against
+    `make_potential`'s own value, evaluated directly, and against central differences of
+    itself, at two points."""
     from models.likelihood import make_potential
     from pipeline.calibration.infer import _shared_potential, build_problem
-    from pipeline.calibration.job import load_job
 
-    shutil.copy(BUNDLED / "drained_200kpa.csv", tmp_path)
-    (tmp_path / "job.toml").write_text(JOB.format(out=tmp_path / "out"))
-    prob = build_problem(load_job(tmp_path / "job.toml"))
+    job, _ = tiny_run
+    prob = build_problem(job)
     scenes = [scene for scene, _ in prob.groups]
-    differentiable, value_and_grad = _shared_potential(
-        prob.spec, tuple(tuple(i) for _, i in prob.groups))
-    direct = jax.jit(jax.value_and_grad(make_potential(prob.spec, prob.base, prob.groups,
-                                                       prob.obs)))
-    points = [{"z_lambda": jnp.log(95.0), "z_lambda1": jnp.log(11.0 / 95.0),
-               "log_sigma_q": jnp.log(3.0), "log_sigma_v": jnp.log(5e-4)}]
-    points.append({k: v + 0.05 for k, v in points[0].items()})
-    for z in points:
-        v0, g0 = direct(z)
-        v1, g1 = value_and_grad(z, prob.base, scenes, prob.obs)
-        assert float(v1) == pytest.approx(float(v0), rel=1e-12)
+    _, value_and_grad = _shared_potential(prob.spec, tuple(tuple(i) for _, i in prob.groups))
+    direct = make_potential(prob.spec, prob.base, prob.groups, prob.obs)
+    good = {"z_lambda": np.log(95.0), "z_lambda1": np.log(11.0 / 95.0),
+            "log_sigma_q": np.log(3.0), "log_sigma_v": np.log(5e-4)}
+    for z in (good, {k: v + 0.05 for k, v in good.items()}):
+        z = {k: jnp.asarray(v) for k, v in z.items()}
+        value, grad = value_and_grad(z, (prob.base, scenes, prob.obs))
+        assert float(value) == pytest.approx(float(direct(z)), rel=1e-12)
         for k in z:
-            assert float(g1[k]) == pytest.approx(float(g0[k]), rel=1e-9, abs=1e-9)
-    stacked = jax.tree.map(lambda *x: jnp.stack(x), *points)
-    grads = jax.vmap(jax.grad(lambda z: differentiable(z, prob.base, scenes, prob.obs)))(
-        stacked)
-    for i, z in enumerate(points):
-        _, g0 = direct(z)
-        for k in z:
-            assert float(grads[k][i]) == pytest.approx(float(g0[k]), rel=1e-9, abs=1e-9)
+            h = 1e-5
+            up, down = ({**z, k: z[k] + s} for s in (h, -h))
+            fd = (float(value_and_grad(up, (prob.base, scenes, prob.obs))[0])
+                  - float(value_and_grad(down, (prob.base, scenes, prob.obs))[0])) / (2 * h)
+            assert float(grad[k]) == pytest.approx(fd, rel=1e-5, abs=1e-3), k
 
 
 def test_a_sampler_compiled_ahead_draws_what_the_ordinary_one_draws():

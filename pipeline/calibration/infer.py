@@ -488,7 +488,7 @@ class TracedOnce:
 
 @lru_cache(maxsize=8)
 def _shared_potential(spec, idx: tuple[tuple[int, ...], ...]):
-    """The problem's potential as a function of `(latent, base, scenes, obs)`, and its
+    """The problem's potential as a function of `(latent, (base, scenes, obs))`, and its
     compiled value and gradient, one pair per problem structure.
 
     The potential differentiates through its value and gradient (`custom_vjp`), traced
@@ -498,24 +498,29 @@ def _shared_potential(spec, idx: tuple[tuple[int, ...], ...]):
 
     from models.likelihood import make_potential
 
-    def potential(latent, base, scenes, obs):
+    def potential(latent, data):
+        base, scenes, obs = data
         return make_potential(spec, base, list(zip(scenes, idx, strict=True)), obs)(latent)
 
     traced = TracedOnce(jax.value_and_grad(potential))
-    value_and_grad = jax.jit(traced)
+    return differentiable_from(traced), jax.jit(traced)
+
+
+def differentiable_from(value_and_grad):
+    """The value of `value_and_grad(latent, data)` as a function whose reverse-mode
+    derivative in `latent` is its gradient (no derivative of its own is traced); the data
+    carry none."""
+    import jax
 
     @jax.custom_vjp
-    def differentiable(latent, base, scenes, obs):
-        return traced(latent, base, scenes, obs)[0]
+    def value(latent, data):
+        return value_and_grad(latent, data)[0]
 
-    def forward(latent, base, scenes, obs):
-        return traced(latent, base, scenes, obs)
+    def backward(grad, cotangent):
+        return jax.tree.map(lambda g: cotangent * g, grad), None
 
-    def backward(grad, cotangent):  # the data carry no gradient
-        return jax.tree.map(lambda g: cotangent * g, grad), None, None, None
-
-    differentiable.defvjp(forward, backward)
-    return differentiable, value_and_grad
+    value.defvjp(value_and_grad, backward)
+    return value
 
 
 def _potential_gen(spec, idx: tuple[tuple[int, ...], ...], names: tuple[str, ...]):
@@ -529,7 +534,7 @@ def _potential_gen(spec, idx: tuple[tuple[int, ...], ...], names: tuple[str, ...
 def _whitened_gen(potential, names: tuple[str, ...]):
     def gen(base, scenes, obs, x_map, L):
         to_latent = _whitening(names, x_map, L)
-        return lambda w: potential(to_latent(w), base, scenes, obs)
+        return lambda w: potential(to_latent(w), (base, scenes, obs))
 
     return gen
 
@@ -591,8 +596,8 @@ def run_job(job: Job, progress: bool = True) -> Path:
     idx = tuple(tuple(i) for _, i in prob.groups)
     # the data are arguments of the compiled programs, not constants: one per shape
     scenes = [scene for scene, _ in prob.groups]
-    obj = Objective(_shared_potential(prob.spec, idx)[1], latent_keys(prob), prob.base,
-                    scenes, prob.obs, value_and_grad=True)
+    obj = Objective(_shared_potential(prob.spec, idx)[1], latent_keys(prob),
+                    (prob.base, scenes, prob.obs), value_and_grad=True)
     map_steps = int(job.setting("map_steps"))
     gen = _potential_gen(prob.spec, idx, tuple(obj.keys))
     sampler = sampler_for(gen, job.warmup, job.chains, float(job.setting("target_accept")),
