@@ -254,7 +254,8 @@ def run_infer(args) -> int:
     dt = az.from_netcdf(str(out / "posterior.nc"))
     n_grad = int(dt.sample_stats["n_steps"].values.sum())
     print(f"  wall time            {wall:8.1f} s (sampling incl. compilation "
-          f"{diag['sampling_seconds']:.1f} s; target <= 180 s)")
+          f"{diag['sampling_seconds']:.1f} s; issue 15: <= 60 s with an empty "
+          "compilation cache, <= 30 s warm)")
     print(f"  gradient evaluations {n_grad:8d} in the draws (warmup not counted)")
     print(f"  min bulk ESS         {diag['ess_bulk_min']:8.0f}  -> "
           f"{diag['ess_bulk_min'] / wall:.2f} ESS/s over the wall time")
