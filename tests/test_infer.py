@@ -307,6 +307,7 @@ def test_a_function_traced_once_is_replayed_per_shape_inside_transformations():
     assert calls == [(3,)]
     traced(jnp.ones(2), {"w": jnp.ones(2)})
     assert calls == [(3,), (2,)]
+    assert float(traced(jnp.ones(2), {"w": 2.0})[0]) == pytest.approx(4 * np.sin(1.0))
 
 
 def test_a_value_differentiates_through_its_given_gradient():
@@ -354,6 +355,21 @@ def test_the_shared_potential_is_the_direct_one_and_its_gradient_its_derivative(
             fd = (float(value_and_grad(up, (prob.base, scenes, prob.obs))[0])
                   - float(value_and_grad(down, (prob.base, scenes, prob.obs))[0])) / (2 * h)
             assert float(grad[k]) == pytest.approx(fd, rel=1e-5, abs=1e-3), k
+    # another test's data in the same shape: replayed from the same traced program, the
+    # data must be its arguments, not constants of the first trace
+    other = tiny_run[0].path.parent / "other"
+    other.mkdir(exist_ok=True)
+    shutil.copy(BUNDLED / "drained_100kpa.csv", other / "drained_200kpa.csv")
+    (other / "job.toml").write_text(JOB.format(out=other / "out").replace("200.0", "100.0"))
+    from pipeline.calibration.job import load_job
+
+    prob2 = build_problem(load_job(other / "job.toml"))
+    assert prob2.spec == prob.spec
+    z = {k: jnp.asarray(v) for k, v in good.items()}
+    value2, _ = value_and_grad(z, (prob2.base, [s for s, _ in prob2.groups], prob2.obs))
+    direct2 = make_potential(prob2.spec, prob2.base, prob2.groups, prob2.obs)
+    assert float(value2) == pytest.approx(float(direct2(z)), rel=1e-12)
+    assert abs(float(value2) - float(direct(z))) > 1.0
 
 
 def test_a_sampler_compiled_ahead_draws_what_the_ordinary_one_draws():

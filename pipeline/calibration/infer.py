@@ -474,9 +474,8 @@ class TracedOnce:
         from jax.extend.core import jaxpr_as_fun
 
         leaves, tree = jax.tree.flatten(args)
-        shapes = tuple(jax.ShapeDtypeStruct(x.shape, x.dtype,
-                                            weak_type=getattr(jax.typeof(x), "weak_type", False))
-                       for x in leaves)
+        avals = [jax.typeof(x) for x in leaves]  # arrays, tracers and Python numbers alike
+        shapes = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type) for a in avals]
         key = (tree, tuple((s.shape, s.dtype, s.weak_type) for s in shapes))
         if key not in self._programs:
             program, out = jax.make_jaxpr(self.fun, return_shape=True)(

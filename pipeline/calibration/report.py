@@ -50,10 +50,12 @@ def build_datatree(prob, samples: dict, extra: dict, key):
     flat = {k: jnp.asarray(_flat(v)) for k, v in samples.items()}
     vals = model_values(flat)
 
-    def per_draw(latent):
-        return curves(spec, prob.base, prob.groups, latent)
+    def per_draw(latent, base, scenes):  # the data as arguments: one program per shape
+        return curves(spec, base, [(s, idx) for s, (_, idx) in zip(scenes, prob.groups,
+                                                                    strict=True)], latent)
 
-    sims = jax.jit(jax.vmap(per_draw))(flat)
+    sims = jax.jit(jax.vmap(per_draw, in_axes=(0, None, None)))(
+        flat, prob.base, [scene for scene, _ in prob.groups])
     canon = jax.vmap(lambda z: constrain(spec, z, prob.base))(
         {n: flat[f"z_{n}"] for n in spec.free})
     shape = lambda v: np.asarray(v).reshape((C, D, *np.asarray(v).shape[1:]))  # noqa: E731
