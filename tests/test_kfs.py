@@ -243,7 +243,7 @@ map_starts = 8
                                         r"\(prior median and draws\): TMU5 fails at 100% "
                                         r"\(yield, median eps_a"):
         run_job(job, progress=False)
-    assert not (tmp_path / "run").exists()
+    assert not (tmp_path / "run").exists() and not (tmp_path / "run.partial").exists()
 
 
 def test_merge_comparison_keeps_other_models_and_pairs_the_standard_error(tmp_path):

@@ -612,6 +612,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
         starts = prior_draws(prob.spec, obj.keys, int(job.setting("map_starts")), job.seed)
         x_map, map_pot, H = find_map(obj, starts, map_steps)
         if not np.isfinite(map_pot):
+            shutil.rmtree(partial)  # nothing to resume: no half-written folder is left
             raise UserError(f"{job.path}: no finite posterior at any of {len(starts)} starting "
                             f"points (prior median and draws): {prior_failures(prob, starts)}")
         if H is not None:  # at the winning mode (the last Hessian may be another start's)
