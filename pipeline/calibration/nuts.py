@@ -129,7 +129,13 @@ class Sampler:
             self._ahead.pop(steps).join()
         if steps not in self._runs:
             self._runs[steps] = self._program(steps)
-        state, out = self._runs[steps](state, args)
+        try:
+            state, out = self._runs[steps](state, args)
+        except TypeError:  # a program compiled ahead for arguments of another type
+            if isinstance(self._runs[steps], jax.stages.Compiled):
+                self._runs[steps] = self._program(steps)
+                return self.run(state, args, steps)
+            raise
         return state, Draws(*(np.asarray(x) for x in jax.device_get(out)))
 
 
