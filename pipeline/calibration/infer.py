@@ -526,15 +526,13 @@ def differentiable_from(value_and_grad):
     return value
 
 
-def _potential_gen(spec, idx: tuple[tuple[int, ...], ...], names: tuple[str, ...]):
+@lru_cache(maxsize=8)
+def _potential_gen(potential, names: tuple[str, ...]):
     """The sampler's potential of a whitened position, built from its arguments (the
     problem's parameters, scenes, observations and whitening): one function per problem
-    structure, so that the sampler's compiled programs are shared."""
-    return _whitened_gen(_shared_potential(spec, idx)[0], names)
+    structure (`potential` from `_shared_potential`), so that the sampler's compiled
+    programs are shared."""
 
-
-@lru_cache(maxsize=8)
-def _whitened_gen(potential, names: tuple[str, ...]):
     def gen(base, scenes, obs, x_map, L):
         to_latent = _whitening(names, x_map, L)
         return lambda w: potential(to_latent(w), (base, scenes, obs))
@@ -599,10 +597,11 @@ def run_job(job: Job, progress: bool = True) -> Path:
     idx = tuple(tuple(i) for _, i in prob.groups)
     # the data are arguments of the compiled programs, not constants: one per shape
     scenes = [scene for scene, _ in prob.groups]
-    obj = Objective(_shared_potential(prob.spec, idx)[1], latent_keys(prob),
-                    (prob.base, scenes, prob.obs), value_and_grad=True)
+    differentiable, value_and_grad = _shared_potential(prob.spec, idx)
+    obj = Objective(value_and_grad, latent_keys(prob), (prob.base, scenes, prob.obs),
+                    value_and_grad=True)
     map_steps = int(job.setting("map_steps"))
-    gen = _potential_gen(prob.spec, idx, tuple(obj.keys))
+    gen = _potential_gen(differentiable, tuple(obj.keys))
     sampler = sampler_for(gen, job.warmup, job.chains, float(job.setting("target_accept")),
                           int(job.setting("max_tree_depth")), parallel=parallel_chains(prob))
     chunk = int(job.setting("chunk") or max(50, job.samples // 4))

@@ -79,12 +79,13 @@ class Sampler:
         start = tuple(jax.numpy.asarray(a, float) for a in (w0, potential, grad))
         return self._init(start, keys, args)
 
-    def prepare(self, w0: np.ndarray, key: jax.Array, args: tuple) -> None:
-        """Set the kernel up without running it (a state resumed from a checkpoint): the
-        kernel's transition is defined by tracing its initialisation."""
+    def prepare(self, w0: np.ndarray, key: jax.Array, args: tuple):
+        """Set the kernel up without running it (a state resumed from a checkpoint, or a
+        program compiled ahead): the kernel's transition is defined by tracing its
+        initialisation. Returns the shapes of the chains' state."""
         w0 = jax.numpy.asarray(w0, float)
-        jax.eval_shape(self._init, (w0, w0[:, 0], w0), jax.random.split(key, self.chains),
-                       args)
+        return jax.eval_shape(self._init, (w0, w0[:, 0], w0),
+                              jax.random.split(key, self.chains), args)
 
     def _program(self, steps: int) -> Callable:
         def chain(s, a):
@@ -108,10 +109,7 @@ class Sampler:
         a model traced in two threads at once sees the other's sites."""
         if steps in self._runs or steps in self._ahead:
             return
-        w = jax.numpy.zeros((self.chains, dim))
-        # the kernel's transition is defined by tracing its initialisation
-        state = jax.eval_shape(self._init, (w, w[:, 0], w), jax.random.split(key, self.chains),
-                               args)
+        state = self.prepare(np.zeros((self.chains, dim)), key, args)
         lowered = self._program(steps).lower(state, args)
 
         def compile_it() -> None:
