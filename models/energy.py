@@ -57,15 +57,29 @@ def C_factor(Delta: Array, us2: Array, rho: ArrayLike, p: Params) -> Array:
     return 0.5 * (1.0 + jnp.tanh((Delta0 - Delta) / p.Delta1))
 
 
+# the reference compression of `n_D`: about Delta at 100 kPa with the default energy, so
+# that B0 keeps its meaning (the stress at Delta_r) whatever the exponent
+DELTA_REF = 2.0e-3
+
+
 def w1_of_invariants(Delta: Array, us2: Array, rho: ArrayLike, p: Params,
                      use_C: bool = False) -> Array:
-    """`w1 = B0 B1 C sqrt(Delta) (2 Delta^2/5 + u_s^2/xi)` (den2, den4, den5); 0 if `Delta <= 0`."""
+    """`w1 = B0 B1 C sqrt(Delta) (2 Delta^2/5 + u_s^2/xi)` (den2, den4, den5); 0 if `Delta <= 0`.
+
+    Generalised to `w1 = B (Delta/Delta_r)^(n_D - 1/2) sqrt(Delta) (Delta^2/(2 + n_D) +
+    u_s^2/xi)`: the seed's energy at `n_D = 1/2` (exactly: the factor is `exp(0)`), and
+    for any `n_D` the isotropic stress `P = B Delta_r^(1/2 - n_D) Delta^(1 + n_D)`, so the
+    stiffness grows as `P^(n_D/(1 + n_D))` (`P^(1/3)`: Hertz; measured sand nearer
+    `P^(1/2)` to `P^(2/3)`). Convexity is lost at `u_s/Delta = sqrt(xi/n_D)`, where
+    `pi_s/P = 1/sqrt(xi n_D)` is largest (docs/physics.md, "The energy's exponent").
+    """
     pos = Delta > 0
     D = jnp.where(pos, Delta, 1.0)
     B = p.B0 * B1(rho, p)
     if use_C:
         B = B * C_factor(D, us2, rho, p)
-    w = B * jnp.sqrt(D) * (0.4 * D * D + us2 / p.xi)
+    shape = jnp.exp((p.n_D - 0.5) * jnp.log(D / DELTA_REF))
+    w = B * jnp.sqrt(D) * shape * (D * D / (2.0 + p.n_D) + us2 / p.xi)
     return jnp.where(pos, w, 0.0)
 
 

@@ -10,7 +10,7 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `lambda1` with `lambda` free | `log(lambda1/lambda)` |
 | `zeta1` with `eta1` free | `log(zeta1/eta1)` |
 | `gamma1` with `eta1` free | `log(gamma1/eta1)` (so `Lambda` moves with `lambda` alone) |
-| `B0` with `alpha` free | `log K`, `K = B0 (1-alpha)^(5/2)` |
+| `B0` with `alpha` free | `log K`, `K = B0 (1-alpha)^(2+n_D)` (`5/2` for the seed's energy) |
 | `alpha1` | `alpha1` itself (`log alpha1` in `critical`, `lode`, `hardening`, where it is > 0) |
 | `rho_cp` (GSH) | `log(rho_cp - max rho0)`, above every test's initial density |
 | `rho_lp` (GSH) | `log(min rho0 - rho_lp)`, below every test's initial density |
@@ -24,7 +24,8 @@ the constraint of den4 is not a wall in the posterior. The energy's other limits
 (`rho*_lp < rho < rho_cp` along a curve, convexity) stay failure statuses of the solve.
 
 `K` is the only combination of `B0` and `alpha` that element tests see: `w1` is
-homogeneous of degree 5/2 in `u`, so scaling `1-alpha` by `c` and `B0` by `c^(-5/2)`
+homogeneous of degree `2 + n_D` in `u` (5/2 for the seed's `n_D = 1/2`), so scaling
+`1-alpha` by `c` and `B0` by `c^(-2-n_D)`
 leaves every curve unchanged (tests/test_facts.py). With both free, `1-alpha` is then
 prior-only, and the report says so.
 
@@ -160,7 +161,7 @@ def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
     if c.startswith("ratio:"):
         return float(np.log(value / values[c.split(":")[1]]))
     if c == "K":
-        return float(np.log(value * (1 - values["alpha"]) ** 2.5))
+        return float(np.log(value * (1 - values["alpha"]) ** (2.0 + values["n_D"])))
     return float(np.log(value))
 
 
@@ -253,7 +254,9 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
         elif c.startswith("ratio:"):
             out[name] = out[c.split(":")[1]] * jnp.exp(x)
         elif c == "K":
-            out[name] = jnp.exp(x) / (1.0 - out["alpha"]) ** 2.5
+            # w1 is homogeneous of degree 2 + n_D in u (tests/test_facts.py)
+            n_D = out["n_D"] if "n_D" in out else base.n_D
+            out[name] = jnp.exp(x) / (1.0 - out["alpha"]) ** (2.0 + n_D)
         else:
             out[name] = jnp.exp(x)
     return out

@@ -53,6 +53,9 @@ REGISTRY: dict[str, ParamSpec] = {
         ParamSpec("rho_cp", "kg/m^3", 0.0, INF, 1620.0, "random close packing density (den4)"),
         ParamSpec("rho_lp", "kg/m^3", 0.0, INF, 1250.0, "random loose packing density (den4)"),
         ParamSpec("n_B", "-", 0.0, INF, 0.15, "exponent of B1(rho) (den4; the seed uses 0.15)"),
+        ParamSpec("n_D", "-", 0.0, INF, 0.5,
+                  "exponent of Delta in w1, stiffness ~ P^(n_D/(1+n_D)) (den2's Hertz-like "
+                  "sqrt: 0.5)"),
         ParamSpec("k1", "m^3/kg", -INF, INF, None, "cap: Delta0 = k1 rho - k2 u_s^2 - k3 (den5)"),
         ParamSpec("k2", "-", -INF, INF, None, "cap: shear dependence of Delta0 (den5)"),
         ParamSpec("k3", "-", -INF, INF, None, "cap: offset of Delta0 (den5)"),
@@ -93,6 +96,7 @@ class Params(NamedTuple):
     rho_cp: ArrayLike
     rho_lp: ArrayLike
     n_B: ArrayLike
+    n_D: ArrayLike
     k1: ArrayLike
     k2: ArrayLike
     k3: ArrayLike

@@ -15,17 +15,28 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+DELTA_R = 2.0e-3  # the reference compression of the exponent n_D
 
-def pi_closed(u_r, u_a, rho, P):
-    """Principal elastic stresses (pi_r, pi_a) of w1 with C = 1, closed form."""
+
+def energy_scale(rho, P):
+    """`A` of `w1 = A (Delta^(2+c)/(2+c) + Delta^c u_s^2/xi)`, `c = n_D`: `B0 B1(rho)
+    Delta_r^(1/2-c)` (for `c = 1/2` the seed's `B sqrt(Delta)(2 Delta^2/5 + u_s^2/xi)`)."""
     rho_star = (20 * P["rho_lp"] - 11 * P["rho_cp"]) / 9
     B = P["B0"] * ((rho - rho_star) / (P["rho_cp"] - rho)) ** P["n_B"]
+    return B * DELTA_R ** (0.5 - P.get("n_D", 0.5))
+
+
+def pi_closed(u_r, u_a, rho, P):
+    """Principal elastic stresses (pi_r, pi_a) of w1 with C = 1, closed form:
+    `pi = dw/dDelta 1 - 2 (dw/du_s^2) u*` with `dw/dDelta = A (Delta^(1+c) + c
+    Delta^(c-1) u_s^2/xi)` and `dw/du_s^2 = A Delta^c/xi`."""
+    c = P.get("n_D", 0.5)
+    A = energy_scale(rho, P)
     Delta = -(2 * u_r + u_a)
     d = u_r - u_a
     us2 = 2.0 / 3.0 * d * d
-    sq = np.sqrt(Delta)
-    Pd = B * sq * (Delta + us2 / (2 * P["xi"] * Delta))
-    g = 2 * B * sq / P["xi"]
+    Pd = A * (Delta ** (1 + c) + c * Delta ** (c - 1) * us2 / P["xi"])
+    g = 2 * A * Delta**c / P["xi"]
     return Pd - g * d / 3.0, Pd + g * 2.0 * d / 3.0
 
 
@@ -50,9 +61,7 @@ def variant_coefficients(u_r, u_a, rho, P, variant):
     a1, lam, lam1 = P["alpha1"] * c, P["lambda"] * c, P["lambda1"] * c
     if variant == "friction":
         return a1, lam, lam1
-    rho_star = (20 * P["rho_lp"] - 11 * P["rho_cp"]) / 9
-    B = P["B0"] * ((rho - rho_star) / (P["rho_cp"] - rho)) ** P["n_B"]
-    p_mean = (1 - P["alpha"]) * B * Delta**1.5  # dw1/dDelta at u_s = 0
+    p_mean = (1 - P["alpha"]) * energy_scale(rho, P) * Delta ** (1 + P.get("n_D", 0.5))
     span = P["rho_cp"] - P["rho_lp"]
     rho_c = P["rho_lp"] + span * (1 - np.exp(-((3 * p_mean / P["h_c"]) ** P["n_c"])))
     psi = (rho_c - rho) / span
@@ -69,7 +78,7 @@ def variant_coefficients(u_r, u_a, rho, P, variant):
     g = 1 + P["kappa"] * s if variant.startswith("lode") else 1.0
     if variant == "lode":
         return a1, lam * g, lam1
-    assert variant == "hardening" or variant.startswith("lode_"), variant
+    assert variant in ("hardening", "hardening_nD") or variant.startswith("lode_"), variant
     if variant == "lode_volume":  # the Lode factor divides 1/tau1
         lam1 = lam1 / g
     if variant == "lode_dilatancy":  # the Lode factor on the dilatancy too
@@ -119,9 +128,7 @@ def run(P, kind, p0, e0, rho_s, rate, eps_max, n, rtol=1e-12, variant="seed",
         direction="compression"):
     """(eps_a, eps_v, q [Pa]) at n points evenly spaced in time, compression positive."""
     rho0 = rho_s / (1 + e0)
-    rho_star = (20 * P["rho_lp"] - 11 * P["rho_cp"]) / 9
-    B = P["B0"] * ((rho0 - rho_star) / (P["rho_cp"] - rho0)) ** P["n_B"]
-    D0 = (p0 / ((1 - P["alpha"]) * B)) ** (2.0 / 3.0)
+    D0 = (p0 / ((1 - P["alpha"]) * energy_scale(rho0, P))) ** (1 / (1 + P.get("n_D", 0.5)))
     v_a = -rate if direction == "compression" else rate
 
     def v_radial(x):

@@ -153,3 +153,50 @@ def test_axisymmetric_min_eigenvalue_matches_full_eigensolve(params):
         full = energy.min_stiffness_eigenvalue(u, 1500.0, params)
         fast = energy.min_eigenvalue_axisymmetric(energy.principal_response(u, 1500.0, params))
         np.testing.assert_allclose(fast, full, rtol=1e-12, atol=1e-12 * abs(float(full)))
+
+
+@pytest.mark.parametrize("n_D", [0.25, 1.0, 2.0])
+def test_exponent_closed_forms(n_D):
+    """`w1` with `n_D` (models/variants/hardening_nd.py): the stress against the closed
+    form written in tests/reference.py, convexity lost exactly at `u_s/Delta =
+    sqrt(xi/n_D)`, and there `q/p = sqrt(3/(2 xi n_D))`, the largest ratio in compression."""
+    xi = 5.0 / 3.0
+    p = models.make_params({"xi": xi, "n_D": n_D})
+    P = p.to_dict()
+    rng = np.random.default_rng(7)
+    for _ in range(6):
+        Delta, ratio = 10 ** rng.uniform(-4, -2), rng.uniform(-1.0, 1.0)
+        rho = rng.uniform(1300, 1600)
+        s = ratio * Delta / np.sqrt(6)
+        u = jnp.array([-Delta / 3 + s, -Delta / 3 + s, -Delta / 3 - 2 * s])
+        pi = energy.elastic_stress(u, rho, p)
+        pr, pa = reference.pi_closed(float(u[0]), float(u[2]), rho, P)
+        np.testing.assert_allclose([pi[0], pi[2]], [pr, pa], rtol=1e-11)
+    edge = np.sqrt(xi / n_D)
+    for Delta in (1e-4, 3e-3):
+        inside = energy.min_stiffness_eigenvalue(triaxial_u(Delta, edge * 0.999), 1500.0, p)
+        outside = energy.min_stiffness_eigenvalue(triaxial_u(Delta, edge * 1.001), 1500.0, p)
+        assert inside > 0 > outside
+    ratios = []
+    for f in (0.9, 1.0, 1.1):
+        pi = energy.elastic_stress(triaxial_u(1e-3, f * edge), 1500.0, p)
+        ratios.append(float((pi[2] - pi[0]) / (jnp.sum(pi) / 3)))
+    np.testing.assert_allclose(ratios[1], np.sqrt(3 / (2 * xi * n_D)), rtol=1e-10)
+    assert ratios[0] < ratios[1] > ratios[2]
+
+
+def test_seed_energy_at_the_hertz_exponent(params):
+    """`n_D = 1/2` is the seed's `B sqrt(Delta)(2 Delta^2/5 + u_s^2/xi)` (den2), and `B0`
+    is the stress scale at `Delta_r` whatever `n_D`: at `Delta = Delta_r` every exponent
+    gives the same isotropic stress."""
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        D, us2, rho = 10 ** rng.uniform(-5, -2), 10 ** rng.uniform(-9, -5), rng.uniform(1300, 1600)
+        B = float(params.B0 * energy.B1(rho, params))
+        seed = B * np.sqrt(D) * (0.4 * D * D + us2 / float(params.xi))
+        np.testing.assert_allclose(energy.w1_of_invariants(D, us2, rho, params), seed,
+                                   rtol=1e-14)
+    u = -energy.DELTA_REF / 3 * jnp.ones(3)
+    P = [float(jnp.sum(energy.elastic_stress(u, 1500.0, params._replace(n_D=n))) / 3)
+         for n in (0.5, 1.0, 2.0)]
+    np.testing.assert_allclose(P, P[0], rtol=1e-13)

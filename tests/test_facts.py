@@ -1,6 +1,7 @@
 """The facts of DESIGN.md section 6, each checked on integrated element tests."""
 
 import numpy as np
+import pytest
 
 import models
 from models.terms import Terms
@@ -9,18 +10,25 @@ QUASI = Terms(Tg="stationary", P_T=False, viscous=False)
 
 
 def test_K0_of_purely_elastic_uniaxial_strain():
-    """No T_g (eta1 = zeta1 = 0): uniaxial strain from ~zero stress gives K0 = (3xi-1)/(3xi+5)."""
-    for xi in (5.0 / 3.0, 2.5):
-        p = models.make_params({"xi": xi, "eta1": 0.0, "zeta1": 0.0})
-        scene = models.make_scene("oedometric", 1e-7, 0.8, axial_rate=1e-5, eps_a_max=1e-2,
+    """No T_g (eta1 = zeta1 = 0): uniaxial strain from ~zero stress (1e-7 Pa) gives
+    K0 = (3xi-1)/(3xi+5); with the energy's exponent `n_D` [derived], (3 xi + 2 n_D - 2)/(3
+    xi + 2 n_D + 4)."""
+    for xi, n_D in ((5.0 / 3.0, 0.5), (2.5, 0.5), (5.0 / 3.0, 1.5), (2.5, 2.0)):
+        p = models.make_params({"xi": xi, "eta1": 0.0, "zeta1": 0.0, "n_D": n_D})
+        scene = models.make_scene("oedometric", 1e-10, 0.8, axial_rate=1e-5, eps_a_max=1e-2,
                                   n=11, terms=QUASI)
         res = models.simulate(p, scene)
         assert models.Status(int(res.status)) == models.Status.OK
         s_a = np.asarray(res.p + 2 * res.q / 3)
         s_r = np.asarray(res.p - res.q / 3)
-        K0 = (3 * xi - 1) / (3 * xi + 5)
+        K0 = (3 * xi + 2 * n_D - 2) / (3 * xi + 2 * n_D + 4)
         np.testing.assert_allclose(s_r[-1] / s_a[-1], K0, rtol=1e-4)
         assert np.all(np.asarray(res.T_g) == 0.0)
+    # uniaxial strain has u_s/Delta = sqrt(2/3): beyond the convex region once
+    # xi/n_D < 2/3 (the yield limit u_s/Delta = sqrt(xi/n_D))
+    p = models.make_params({"xi": 1.0, "eta1": 0.0, "zeta1": 0.0, "n_D": 2.0})
+    res = models.simulate(p, scene)
+    assert models.Status(int(res.status)) == models.Status.YIELD
 
 
 def test_rate_independence_without_gamma0():
@@ -90,19 +98,21 @@ def test_stationary_Tg_is_the_long_time_limit_of_the_dynamic_equation():
     assert float(dyn.T_g[0]) == 0.0 < float(stat.T_g[0])  # the dynamic one starts from rest
 
 
-def test_B0_and_alpha_enter_only_as_B0_times_one_minus_alpha_to_the_five_halves():
+@pytest.mark.parametrize("n_D", [0.5, 1.5])
+def test_B0_and_alpha_enter_only_as_B0_times_one_minus_alpha_to_the_five_halves(n_D):
     """[derived] w1 is homogeneous of degree 5/2 in u (C = 1): scaling u by c, 1-alpha by c
     and B0 by c^(-5/2) leaves every stress and strain of an element test unchanged, so
-    element tests identify only K = B0 (1-alpha)^(5/2), not B0 and alpha apart."""
-    p = models.default_params()
+    element tests identify only K = B0 (1-alpha)^(5/2), not B0 and alpha apart. With the
+    energy's exponent `n_D` the degree is `2 + n_D` (the likelihood's `K` coordinate)."""
+    p = models.make_params({"n_D": n_D})
     c = 0.5
     one = 1 - float(p.alpha)
-    q = p._replace(alpha=1 - c * one, B0=p.B0 * c**-2.5)
+    q = p._replace(alpha=1 - c * one, B0=p.B0 * c ** -(2 + n_D))
     for kind in ("drained_triaxial", "undrained_triaxial"):
         scene = models.make_scene(kind, 150.0, 0.8, eps_a_max=0.02, n=21)
         a, b = models.simulate(p, scene), models.simulate(q, scene)
         np.testing.assert_allclose(a.q, b.q, rtol=1e-9, atol=1e-6)
         np.testing.assert_allclose(a.eps_v, b.eps_v, rtol=1e-9, atol=1e-14)
         # while B0 alone does matter
-        r = models.simulate(p._replace(B0=p.B0 * c**-2.5), scene)
+        r = models.simulate(p._replace(B0=p.B0 * c ** -(2 + n_D)), scene)
         assert float(np.max(np.abs(r.q - a.q))) > 1e3

@@ -14,14 +14,17 @@ from models.variants import VARIANTS
 from . import reference
 
 NEW = ("friction", "critical", "lode", "hardening", "lode_hardening", "lode_dilatancy",
-       "lode_saturation", "lode_volume")
-# alpha1 of O(10) makes its term matter (u* ~ 1e-3); k_c, kappa at their defaults
+       "lode_saturation", "lode_volume", "hardening_nD")
+# alpha1 of O(10) makes its term matter (u* ~ 1e-3); k_c, kappa at their defaults; the
+# energy's exponent away from the seed's 1/2 where a variant frees it
 VALUES = {"alpha1": 12.0}
+MODEL_VALUES = {"hardening_nD": {"n_D": 1.5}}
 REDUCED = dict(Tg="stationary", P_T=False, viscous=False)
 
 
 def _params(model, **extra):
-    return families.make(model, {**({} if model == "seed" else VALUES), **extra})
+    values = {} if model == "seed" else {**VALUES, **MODEL_VALUES.get(model, {})}
+    return families.make(model, {**values, **extra})
 
 
 def _random_states(rng, k=40):
@@ -89,7 +92,8 @@ def test_agrees_with_reference_integration(model, kind, p0, e0, direction):
                                               ("lode_hardening", ("kappa", "c_h")),
                                               ("lode_dilatancy", ("kappa", "alpha1")),
                                               ("lode_saturation", ("psi_s", "k_c")),
-                                              ("lode_volume", ("kappa", "lambda1"))])
+                                              ("lode_volume", ("kappa", "lambda1")),
+                                              ("hardening_nD", ("n_D", "c_h"))])
 def test_gradient_of_own_parameters_matches_finite_differences(model, names):
     p = _params(model)
     scene = models.make_scene("drained_triaxial", 150.0, 0.8, eps_a_max=0.1, n=21,

@@ -25,10 +25,10 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
+from ..energy import DELTA_REF
 from ..params import Params
 from .base import Variant, alpha1_terms
 
-DELTA_REF = 2.0e-3
 DELTA_FLOOR = 1.0e-9  # keeps the coefficients finite where grains lose contact
 
 

@@ -104,7 +104,7 @@ def sampled_as(name: str, coordinate: str) -> str:
     (`models.likelihood.coordinate`)."""
     ref = coordinate.partition(":")[2]
     return {"log": f"log {name}", "logit": f"logit {name}", "logit1m": "logit(1-alpha)",
-            "identity": name, "K": "log K, K = B0 (1-alpha)^(5/2)",
+            "identity": name, "K": "log K, K = B0 (1-alpha)^(2+n_D)",
             f"ratio:{ref}": f"log({name}/{ref})", f"fraction:{ref}": f"logit({name}/{ref})",
             f"excess:{ref}": f"log({name}/{ref} - 1)",
             "above:rho0": f"log({name} - max rho0 of the tests)",
@@ -152,10 +152,10 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
         if c == "K":
             # the data constrain K, not B0: B0's marginal inherits the prior of 1 - alpha
             fitted["parameters"][n].update(constraint(np.inf, diag))
-            fitted["parameters"][n]["note"] = "only K = B0 (1-alpha)^(5/2) is identified"
+            fitted["parameters"][n]["note"] = "only K = B0 (1-alpha)^(2+n_D) is identified"
             k = np.exp(z)
             fitted["derived"] = {"K": {
-                "definition": "B0 (1-alpha)^(5/2)", "median": float(np.median(k)),
+                "definition": "B0 (1-alpha)^(2+n_D)", "median": float(np.median(k)),
                 "mean": float(np.mean(k)), "sd": float(np.std(k)),
                 "hdi94": [float(v) for v in np.exp(az.hdi(z, prob=0.94))], "unit": "Pa",
                 "posterior_to_prior_width": width_ratio, **constraint(width_ratio, diag)}}
