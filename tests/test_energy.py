@@ -60,7 +60,11 @@ def test_stress_ratio_at_the_convexity_edge(xi):
     np.testing.assert_allclose(pi_s / P, np.sqrt(2 / xi), rtol=1e-10)
 
 
-def test_stress_equals_closed_form(params):
+@pytest.mark.parametrize("n_D", [0.5, 0.25, 1.0, 2.0])
+def test_stress_equals_closed_form(params, n_D):
+    """Against the closed form written in tests/reference.py, for the seed's energy and
+    for the exponent `n_D` of models/variants/hardening_nd.py."""
+    params = params._replace(n_D=n_D)
     P = params.to_dict()
     rng = np.random.default_rng(1)
     for _ in range(10):
@@ -157,21 +161,11 @@ def test_axisymmetric_min_eigenvalue_matches_full_eigensolve(params):
 
 @pytest.mark.parametrize("n_D", [0.25, 1.0, 2.0])
 def test_exponent_closed_forms(n_D):
-    """`w1` with `n_D` (models/variants/hardening_nd.py): the stress against the closed
-    form written in tests/reference.py, convexity lost exactly at `u_s/Delta =
-    sqrt(xi/n_D)`, and there `q/p = sqrt(3/(2 xi n_D))`, the largest ratio in compression."""
+    """`w1` with `n_D` (models/variants/hardening_nd.py): convexity lost exactly at
+    `u_s/Delta = sqrt(xi/n_D)`, and there `q/p = sqrt(3/(2 xi n_D))`, the largest ratio in
+    compression."""
     xi = 5.0 / 3.0
     p = models.make_params({"xi": xi, "n_D": n_D})
-    P = p.to_dict()
-    rng = np.random.default_rng(7)
-    for _ in range(6):
-        Delta, ratio = 10 ** rng.uniform(-4, -2), rng.uniform(-1.0, 1.0)
-        rho = rng.uniform(1300, 1600)
-        s = ratio * Delta / np.sqrt(6)
-        u = jnp.array([-Delta / 3 + s, -Delta / 3 + s, -Delta / 3 - 2 * s])
-        pi = energy.elastic_stress(u, rho, p)
-        pr, pa = reference.pi_closed(float(u[0]), float(u[2]), rho, P)
-        np.testing.assert_allclose([pi[0], pi[2]], [pr, pa], rtol=1e-11)
     edge = np.sqrt(xi / n_D)
     for Delta in (1e-4, 3e-3):
         inside = energy.min_stiffness_eigenvalue(triaxial_u(Delta, edge * 0.999), 1500.0, p)
