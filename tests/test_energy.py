@@ -19,12 +19,15 @@ def triaxial_u(Delta, ratio):
     return jnp.array([u_a + d, u_a + d, u_a])
 
 
-@pytest.mark.parametrize("xi", [5.0 / 3.0, 1.0, 3.0])
+@pytest.mark.parametrize(("xi", "n_D"), [(5.0 / 3.0, 0.5), (1.0, 0.5), (3.0, 0.5),
+                                         (5.0 / 3.0, 0.25), (5.0 / 3.0, 1.0), (5.0 / 3.0, 2.0)])
 @pytest.mark.parametrize("Delta", [1e-4, 2e-3])
-def test_convexity_lost_exactly_at_sqrt_2xi(xi, Delta):
-    p = models.make_params({"xi": xi})
+def test_convexity_lost_exactly_at_sqrt_2xi(xi, n_D, Delta):
+    """At `u_s/Delta = sqrt(2 xi)` for the seed's energy; `sqrt(xi/n_D)` with the exponent
+    `n_D` (models/variants/hardening_nd.py)."""
+    p = models.make_params({"xi": xi, "n_D": n_D})
     rho = 1500.0
-    edge = np.sqrt(2 * xi)
+    edge = np.sqrt(xi / n_D)
     inside = energy.min_stiffness_eigenvalue(triaxial_u(Delta, edge * 0.999), rho, p)
     outside = energy.min_stiffness_eigenvalue(triaxial_u(Delta, edge * 1.001), rho, p)
     assert inside > 0 > outside
@@ -47,17 +50,23 @@ def test_principal_min_eigenvalue_matches_full_eigensolve(params):
         np.testing.assert_allclose(fast, full, rtol=1e-9, atol=1e-9 * abs(float(full)))
 
 
-@pytest.mark.parametrize("xi", [5.0 / 3.0, 2.5])
-def test_stress_ratio_at_the_convexity_edge(xi):
-    """In triaxial compression q/p reaches sqrt(3/xi) at the edge; pi_s/P = sqrt(2/xi)."""
-    p = models.make_params({"xi": xi})
-    u = triaxial_u(1e-3, np.sqrt(2 * xi))
+@pytest.mark.parametrize(("xi", "n_D"), [(5.0 / 3.0, 0.5), (2.5, 0.5), (5.0 / 3.0, 0.25),
+                                         (5.0 / 3.0, 1.0), (5.0 / 3.0, 2.0)])
+def test_stress_ratio_at_the_convexity_edge(xi, n_D):
+    """In triaxial compression q/p reaches sqrt(3/xi) at the edge; pi_s/P = sqrt(2/xi).
+    With the exponent `n_D`: sqrt(3/(2 xi n_D)) and 1/sqrt(xi n_D), the largest ratios."""
+    p = models.make_params({"xi": xi, "n_D": n_D})
+    edge = np.sqrt(xi / n_D)
+    u = triaxial_u(1e-3, edge)
     pi = energy.elastic_stress(u, 1500.0, p)
     P = jnp.sum(pi) / 3
     q = pi[2] - pi[0]
-    np.testing.assert_allclose(q / P, np.sqrt(3 / xi), rtol=1e-10)
+    np.testing.assert_allclose(q / P, np.sqrt(3 / (2 * xi * n_D)), rtol=1e-10)
     pi_s = jnp.sqrt(jnp.sum((pi - P) ** 2))
-    np.testing.assert_allclose(pi_s / P, np.sqrt(2 / xi), rtol=1e-10)
+    np.testing.assert_allclose(pi_s / P, 1 / np.sqrt(xi * n_D), rtol=1e-10)
+    for f in (0.9, 1.1):  # the maximum of q/p along the ray
+        pi_f = energy.elastic_stress(triaxial_u(1e-3, f * edge), 1500.0, p)
+        assert float((pi_f[2] - pi_f[0]) / (jnp.sum(pi_f) / 3)) < float(q / P)
 
 
 @pytest.mark.parametrize("n_D", [0.5, 0.25, 1.0, 2.0])
@@ -157,26 +166,6 @@ def test_axisymmetric_min_eigenvalue_matches_full_eigensolve(params):
         full = energy.min_stiffness_eigenvalue(u, 1500.0, params)
         fast = energy.min_eigenvalue_axisymmetric(energy.principal_response(u, 1500.0, params))
         np.testing.assert_allclose(fast, full, rtol=1e-12, atol=1e-12 * abs(float(full)))
-
-
-@pytest.mark.parametrize("n_D", [0.25, 1.0, 2.0])
-def test_exponent_closed_forms(n_D):
-    """`w1` with `n_D` (models/variants/hardening_nd.py): convexity lost exactly at
-    `u_s/Delta = sqrt(xi/n_D)`, and there `q/p = sqrt(3/(2 xi n_D))`, the largest ratio in
-    compression."""
-    xi = 5.0 / 3.0
-    p = models.make_params({"xi": xi, "n_D": n_D})
-    edge = np.sqrt(xi / n_D)
-    for Delta in (1e-4, 3e-3):
-        inside = energy.min_stiffness_eigenvalue(triaxial_u(Delta, edge * 0.999), 1500.0, p)
-        outside = energy.min_stiffness_eigenvalue(triaxial_u(Delta, edge * 1.001), 1500.0, p)
-        assert inside > 0 > outside
-    ratios = []
-    for f in (0.9, 1.0, 1.1):
-        pi = energy.elastic_stress(triaxial_u(1e-3, f * edge), 1500.0, p)
-        ratios.append(float((pi[2] - pi[0]) / (jnp.sum(pi) / 3)))
-    np.testing.assert_allclose(ratios[1], np.sqrt(3 / (2 * xi * n_D)), rtol=1e-10)
-    assert ratios[0] < ratios[1] > ratios[2]
 
 
 def test_seed_energy_at_the_hertz_exponent(params):
