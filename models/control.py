@@ -36,7 +36,8 @@ from .variants import get_variant
 
 def elastic_stress_part(u: Array, rho: ArrayLike, p: Params, terms) -> Array:
     """`(1-alpha) pi_ij` plus the variant's stress: the part of n12 carried by `u`."""
-    return _stress_of_pi(u, energy.elastic_stress(u, rho, p, terms.cap), rho, p, terms)
+    return _stress_of_pi(u, energy.elastic_stress(u, rho, p, terms.cap, terms.exponent), rho, p,
+                         terms)
 
 
 def _stress_of_pi(u: Array, pi: Array, rho: ArrayLike, p: Params, terms) -> Array:
@@ -52,7 +53,7 @@ def stress_part_jacobian(u: Array, rho: ArrayLike, p: Params,
     energy's invariant derivatives; the variant's stress is differentiated forward along
     those three tangents.
     """
-    r = energy.principal_response(u, rho, p, terms.cap)
+    r = energy.principal_response(u, rho, p, terms.cap, terms.exponent)
     du = jnp.array([[1.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
     dpi = jnp.stack([-(r.M[0] + r.M[1]), -r.M[2], r.dpi_drho])
     drho = jnp.array([0.0, 0.0, 1.0])

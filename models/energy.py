@@ -63,7 +63,7 @@ DELTA_REF = 2.0e-3
 
 
 def w1_of_invariants(Delta: Array, us2: Array, rho: ArrayLike, p: Params,
-                     use_C: bool = False) -> Array:
+                     use_C: bool = False, exponent: bool = True) -> Array:
     """`w1 = B0 B1 C sqrt(Delta) (2 Delta^2/5 + u_s^2/xi)` (den2, den4, den5); 0 if `Delta <= 0`.
 
     Generalised to `w1 = B (Delta/Delta_r)^(n_D - 1/2) sqrt(Delta) (Delta^2/(2 + n_D) +
@@ -72,14 +72,22 @@ def w1_of_invariants(Delta: Array, us2: Array, rho: ArrayLike, p: Params,
     stiffness grows as `P^(n_D/(1 + n_D))` (`P^(1/3)`: Hertz; measured sand nearer
     `P^(1/2)` to `P^(2/3)`). Convexity is lost at `u_s/Delta = sqrt(xi/n_D)`, where
     `pi_s/P = 1/sqrt(xi n_D)` is largest (docs/physics.md, "The energy's exponent").
+
+    `exponent=False` drops the factor (the seed's energy, `n_D` not read): the same
+    numbers at `n_D = 1/2` without its exp and log, which cost every curve 15-20 %
+    (`Terms.exponent`, set from the parameters by `models.params.energy_terms`).
     """
     pos = Delta > 0
     D = jnp.where(pos, Delta, 1.0)
     B = p.B0 * B1(rho, p)
     if use_C:
         B = B * C_factor(D, us2, rho, p)
-    shape = jnp.exp((p.n_D - 0.5) * jnp.log(D / DELTA_REF))
-    w = B * jnp.sqrt(D) * shape * (D * D / (2.0 + p.n_D) + us2 / p.xi)
+    if exponent:
+        n_D = p.n_D
+        B = B * jnp.exp((n_D - 0.5) * jnp.log(D / DELTA_REF))
+    else:
+        n_D = 0.5
+    w = B * jnp.sqrt(D) * (D * D / (2.0 + n_D) + us2 / p.xi)
     return jnp.where(pos, w, 0.0)
 
 
@@ -121,7 +129,7 @@ def principal_invariants(u_diag: Array) -> tuple[Array, Array, Array]:
 
 
 def invariant_derivatives(Delta: Array, us2: Array, rho: ArrayLike, p: Params,
-                          use_C: bool = False) -> tuple[Array, Array]:
+                          use_C: bool = False, exponent: bool = True) -> tuple[Array, Array]:
     """Gradient (3,) and Hessian (3, 3) of `w1(Delta, u_s^2, rho)` in its invariants.
 
     The only derivatives of the energy the integrator takes: first and second order of
@@ -131,7 +139,7 @@ def invariant_derivatives(Delta: Array, us2: Array, rho: ArrayLike, p: Params,
                    jnp.asarray(rho, jnp.float64)])
 
     def w(x: Array) -> Array:
-        return w1_of_invariants(x[0], x[1], x[2], p, use_C)
+        return w1_of_invariants(x[0], x[1], x[2], p, use_C, exponent)
 
     grad = jax.grad(w)
     return grad(x), jax.jacfwd(grad)(x)
@@ -147,7 +155,7 @@ class ElasticResponse(NamedTuple):
 
 
 def principal_response(u_diag: Array, rho: ArrayLike, p: Params,
-                       use_C: bool = False) -> ElasticResponse:
+                       use_C: bool = False, exponent: bool = True) -> ElasticResponse:
     """`pi`, `M` and `d pi/d rho` from the invariant derivatives (n1, n2; den2).
 
     With `Delta = -u_ll` and `u_s^2 = u*:u*`, `dDelta/du_ii = -1` and
@@ -160,7 +168,7 @@ def principal_response(u_diag: Array, rho: ArrayLike, p: Params,
     valid for any isotropic energy of `(Delta, u_s^2, rho)`.
     """
     Delta, us2, dev = principal_invariants(u_diag)
-    g, H = invariant_derivatives(Delta, us2, rho, p, use_C)
+    g, H = invariant_derivatives(Delta, us2, rho, p, use_C, exponent)
     wD, ws = g[0], g[1]
     pi = wD - 2.0 * ws * dev
     outer = dev[:, None] + dev[None, :]
@@ -169,10 +177,11 @@ def principal_response(u_diag: Array, rho: ArrayLike, p: Params,
     return ElasticResponse(pi=pi, M=M, dpi_drho=H[0, 2] - 2.0 * H[1, 2] * dev, G=2.0 * ws)
 
 
-def elastic_stress(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False) -> Array:
+def elastic_stress(u_diag: Array, rho: ArrayLike, p: Params, use_C: bool = False,
+                   exponent: bool = True) -> Array:
     """Principal elastic stresses `pi_ii = -dw1/du_ii` [Pa], shape (3,) (n1 and den2)."""
     Delta, us2, dev = principal_invariants(u_diag)
-    g = jax.grad(lambda x: w1_of_invariants(x[0], x[1], rho, p, use_C))(
+    g = jax.grad(lambda x: w1_of_invariants(x[0], x[1], rho, p, use_C, exponent))(
         jnp.stack([Delta, us2]))
     return g[0] - 2.0 * g[1] * dev  # as in principal_response, first order only
 

@@ -215,7 +215,7 @@ def _observe(y, control, p: Params, scene: Scene):
     s_r, s_a = sig[0], sig[2]
     Delta, us2 = energy.invariants(jnp.diag(u))
     min_eig = energy.min_eigenvalue_axisymmetric(
-        energy.principal_response(u, rho, p, scene.terms.cap))
+        energy.principal_response(u, rho, p, scene.terms.cap, scene.terms.exponent))
     out = dict(
         eps_a=-y[4], eps_v=jnp.log(rho / scene.rho0), q=s_a - s_r, p=(s_a + 2.0 * s_r) / 3.0,
         e=scene.rho_s / rho - 1.0, T_g=T_used, Delta=Delta, u_s=jnp.sqrt(us2), min_eig=min_eig,
@@ -562,11 +562,17 @@ def simulate(p: Params | hypoplastic.HypoParams, scene: Scene,
                                              p, scene)
         t_first = jnp.where(at, t_cross, t_first)
         eps_first = jnp.where(at, out["eps_a"][-1], eps_first)  # the tail holds the crossing
-    return Result(
-        t=ts, status=jnp.where(inner, fail_code, status).astype(jnp.int32),
-        fail_index=jnp.where(inner, k_stop, first).astype(jnp.int32),
-        fail_t=jnp.where(inner, fail_t, t_first), fail_eps_a=jnp.where(inner, eps_stop, eps_first),
-        **out)
+    status = jnp.where(inner, fail_code, status)
+    first = jnp.where(inner, k_stop, first)
+    t_first, eps_first = jnp.where(inner, fail_t, t_first), jnp.where(inner, eps_stop, eps_first)
+    if not (scene.terms.hypoplastic or scene.terms.exponent):
+        # compiled for the seed's sqrt(Delta): a curve of any other n_D is not its energy's
+        other = p.n_D != 0.5
+        status = jnp.where(other, Status.EXPONENT, status)
+        first = jnp.where(other, 0, first)
+        t_first, eps_first = jnp.where(other, 0.0, t_first), jnp.where(other, 0.0, eps_first)
+    return Result(t=ts, status=status.astype(jnp.int32), fail_index=first.astype(jnp.int32),
+                  fail_t=t_first, fail_eps_a=eps_first, **out)
 
 
 def _held_at_crossing(out: dict, first: Array, status: Array, p: Params,

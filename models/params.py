@@ -13,9 +13,9 @@ a specific energy [m^2/s^2]; with it `lambda T_g` and `lambda1 T_g` are rates [1
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -153,6 +153,15 @@ class ParamError(ValueError):
 def has_cap(values: Mapping[str, float]) -> bool:
     """`C` is used only when all of k1, k2, k3, Delta1 are given (den5; docs/physics.md)."""
     return all(values.get(k) is not None for k in CAP_NAMES)
+
+
+def energy_terms(values: Mapping[str, Any], free: Iterable[str] = ()) -> dict[str, bool]:
+    """The energy's static terms (`models.Terms` fields) a parameter set needs: the cap
+    `C` when all of k1, k2, k3, Delta1 are given (den5), the exponent `n_D` when it is
+    free or given other than 1/2 (`values` may hold numbers or priors)."""
+    n_D = values.get("n_D")
+    given = n_D is not None and not isinstance(n_D, Mapping) and float(n_D) != 0.5
+    return {"cap": has_cap(values), "exponent": "n_D" in set(free) or given}
 
 
 def checked_values(values: Mapping[str, float] | None,

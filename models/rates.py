@@ -62,7 +62,7 @@ def Tg_rate(T_g: ArrayLike, rho: ArrayLike, v: Array, p: Params, terms: Terms) -
 
 def static_stress(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params, terms: Terms) -> Array:
     """Rate-free part of n12: `(1-alpha) pi_ij + P_T delta_ij` plus the variant's stress."""
-    pi = energy.elastic_stress(u, rho, p, terms.cap)
+    pi = energy.elastic_stress(u, rho, p, terms.cap, terms.exponent)
     s = (1.0 - p.alpha) * pi + energy.P_T(T_g, rho, p, effective_a(p, terms))
     return s + get_variant(terms.model).stress(u, pi, rho, p)
 

@@ -19,6 +19,7 @@ class Status(IntEnum):
     DENSEST = 8  # hypoplasticity: void ratio at the densest e_d(p), f_d undefined below
     LOOSE = 9  # density between rho*_lp and rho_lp: w1 not jointly convex in (rho, Delta)
     STIFF = 10  # a fixed step too long for the state's fastest relaxation: RK4 unstable
+    EXPONENT = 11  # n_D != 1/2 in a scene compiled without the energy's exponent
 
     @property
     def message(self) -> str:
@@ -38,4 +39,6 @@ class Status(IntEnum):
                           "energy is no longer convex in density and compression (den4)",
             Status.STIFF: "the state relaxes too fast for the fixed step (explicit RK4 would "
                           "be unstable: more substeps or an adaptive solver)",
+            Status.EXPONENT: "the parameters set n_D other than 1/2, but the scene was built "
+                             "for the seed's sqrt(Delta) energy (terms.exponent = true)",
         }[self]

@@ -10,6 +10,11 @@ viscous=True)`; each reduction below removes one group of terms:
 | `cap`      | `C = 1`                                | far from the caps / virgin consolidation |
 | `P_T`      | `a = 0`: no `P_T`, no `b'(rho)` term   | `T_g^2` terms negligible (quasi-static) |
 | `viscous`  | no `eta_g`, `zeta_g` stress            | `eta1 T_g v_s << P` |
+| `exponent` | `n_D = 1/2`: the seed's `sqrt(Delta)`       | `n_D` fixed at 1/2 |
+
+`exponent` is the one field that is no approximation: without it the energy is the
+seed's exactly and skips the exp and log of `n_D`; a scene simulated with `n_D != 1/2`
+and `exponent=False` ends at its first point with `Status.EXPONENT`.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ class Terms:
     cap: bool = False
     P_T: bool = True
     viscous: bool = True
+    exponent: bool = False  # the energy's `n_D` read (den2 generalised; models/energy.py)
     model: str = "seed"
 
     def __post_init__(self) -> None:
@@ -54,4 +60,6 @@ class Terms:
         parts = [f"Tg={self.Tg}", "C" if self.cap else "C=1"]
         parts.append("P_T" if self.P_T else "a=0")
         parts.append("viscous" if self.viscous else "no-viscous")
+        if self.exponent:
+            parts.append("n_D")
         return ",".join(parts)

@@ -55,8 +55,8 @@ def cmd_simulate(args) -> int:
     import models
     from pipeline.io import UserError, load_params, load_scene, result_frame, write_csv
 
-    params, cap = load_params(args.params, model=args.model)
-    scene = load_scene(args.scene, params, model=args.model, cap=cap)
+    params, energy = load_params(args.params, model=args.model)
+    scene = load_scene(args.scene, params, model=args.model, energy=energy)
     if args.full:
         scene = scene.with_terms(scene.terms.full())
     solver = _solver(args, scene)

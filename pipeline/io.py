@@ -11,7 +11,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 import models
-from models.params import ParamError, has_cap
+from models.params import ParamError, energy_terms
 from models.scenes import KINDS, Scene, check_initial_state, make_scene
 from pipeline.schema import SCENE
 
@@ -71,9 +71,11 @@ def _typed(path: Path, key: str, value: Any, typ: type) -> Any:
 
 
 def scene_from_dict(
-    data: dict[str, Any], source: str | Path = "scene", model: str = "seed", cap: bool = False
+    data: dict[str, Any], source: str | Path = "scene", model: str = "seed",
+    energy: Mapping[str, bool] | None = None,
 ) -> Scene:
-    """Build a `Scene` from the scene keys of docs/inputs.md (soil-mechanics units and signs)."""
+    """Build a `Scene` from the scene keys of docs/inputs.md (soil-mechanics units and signs);
+    `energy`: the energy's terms the parameters need (`load_params`), else neither."""
     path = Path(source)
     unknown = sorted(set(data) - set(SCENE_KEYS))
     if unknown:
@@ -95,7 +97,7 @@ def scene_from_dict(
         overrides["Tg"] = kw.pop("Tg")
     if overrides.get("Tg", "stationary") not in ("dynamic", "stationary"):
         raise UserError(f"{path}: key 'Tg' must be 'dynamic' or 'stationary'")
-    terms = replace(base, **overrides, model=model, cap=cap)
+    terms = replace(base, **overrides, model=model, **(energy or {}))
     kw.pop("name", None)
     kw.pop("description", None)
     try:
@@ -104,9 +106,11 @@ def scene_from_dict(
         raise UserError(f"{path}: {exc}") from None
 
 
-def load_params(path: str | Path, model: str = "seed") -> tuple[models.Params, bool]:
-    """Parameters of `model` from a JSON file of canonical names; returns
-    `(params, cap_used)` (a hypoplastic set never uses GSH's cap)."""
+def load_params(path: str | Path,
+                model: str = "seed") -> tuple[models.Params, dict[str, bool]]:
+    """Parameters of `model` from a JSON file of canonical names; returns `(params,
+    energy)`, `energy` the static terms they need (`models.params.energy_terms`: the cap,
+    the exponent; a hypoplastic set needs neither)."""
     from models import families
 
     data = read_json(path)
@@ -119,13 +123,15 @@ def load_params(path: str | Path, model: str = "seed") -> tuple[models.Params, b
         params = families.make(model, data)
     except ParamError as exc:
         raise UserError(f"{path}: {exc} (model '{model}')") from None
-    return params, (not families.is_hypoplastic(model)) and has_cap(data)
+    if families.is_hypoplastic(model):
+        return params, {}
+    return params, energy_terms(data)
 
 
 def load_scene(path: str | Path, params: models.Params, model: str = "seed",
-               cap: bool = False) -> Scene:
+               energy: Mapping[str, bool] | None = None) -> Scene:
     """A scene file, checked against the parameters (initial density in range)."""
-    scene = scene_from_dict(read_json(path), path, model=model, cap=cap)
+    scene = scene_from_dict(read_json(path), path, model=model, energy=energy)
     try:
         check_initial_state(params, scene)
     except ValueError as exc:

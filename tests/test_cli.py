@@ -105,9 +105,9 @@ def test_no_traceback_from_the_console_script(tmp_path):
 def test_bundled_example_scenes_load():
     from pipeline.io import load_params, load_scene
 
-    params, cap = load_params(ROOT / "data/params/example.json")
+    params, energy = load_params(ROOT / "data/params/example.json")
     for path in sorted((ROOT / "data/scenes").glob("*.json")):
-        scene = load_scene(path, params, cap=cap)
+        scene = load_scene(path, params, energy=energy)
         assert scene.n >= 2
 
 

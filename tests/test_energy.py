@@ -177,8 +177,16 @@ def test_seed_energy_at_the_hertz_exponent(params):
         D, us2, rho = 10 ** rng.uniform(-5, -2), 10 ** rng.uniform(-9, -5), rng.uniform(1300, 1600)
         B = float(params.B0 * energy.B1(rho, params))
         seed = B * np.sqrt(D) * (0.4 * D * D + us2 / float(params.xi))
-        np.testing.assert_allclose(energy.w1_of_invariants(D, us2, rho, params), seed,
-                                   rtol=1e-14)
+        for exponent, n_D in ((True, 0.5), (False, 9.0)):  # without the factor, n_D unread
+            np.testing.assert_allclose(
+                energy.w1_of_invariants(D, us2, rho, params._replace(n_D=n_D),
+                                        exponent=exponent), seed, rtol=1e-14)
+        # and so are the derivatives the integrator assembles pi and M from
+        u = jnp.asarray(triaxial_u(D, rng.uniform(0, 1.5)))
+        general = energy.principal_response(u, rho, params)
+        seed_r = energy.principal_response(u, rho, params, exponent=False)
+        for a, b in zip(general, seed_r, strict=True):
+            np.testing.assert_allclose(b, a, rtol=1e-13, atol=1e-13 * float(jnp.max(jnp.abs(a))))
     u = -energy.DELTA_REF / 3 * jnp.ones(3)
     P = [float(jnp.sum(energy.elastic_stress(u, 1500.0, params._replace(n_D=n))) / 3)
          for n in (0.5, 1.0, 2.0)]

@@ -1,9 +1,12 @@
 """The facts of DESIGN.md section 6, each checked on integrated element tests."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 import models
+from models.params import energy_terms
 from models.terms import Terms
 
 QUASI = Terms(Tg="stationary", P_T=False, viscous=False)
@@ -16,7 +19,7 @@ def test_K0_of_purely_elastic_uniaxial_strain():
     for xi, n_D in ((5.0 / 3.0, 0.5), (2.5, 0.5), (5.0 / 3.0, 1.5), (2.5, 2.0)):
         p = models.make_params({"xi": xi, "eta1": 0.0, "zeta1": 0.0, "n_D": n_D})
         scene = models.make_scene("oedometric", 1e-10, 0.8, axial_rate=1e-5, eps_a_max=1e-2,
-                                  n=11, terms=QUASI)
+                                  n=11, terms=replace(QUASI, **energy_terms({"n_D": n_D})))
         res = models.simulate(p, scene)
         assert models.Status(int(res.status)) == models.Status.OK
         s_a = np.asarray(res.p + 2 * res.q / 3)
@@ -109,7 +112,9 @@ def test_B0_and_alpha_enter_only_as_B0_times_one_minus_alpha_to_the_five_halves(
     one = 1 - float(p.alpha)
     q = p._replace(alpha=1 - c * one, B0=p.B0 * c ** -(2 + n_D))
     for kind in ("drained_triaxial", "undrained_triaxial"):
-        scene = models.make_scene(kind, 150.0, 0.8, eps_a_max=0.02, n=21)
+        scene = models.make_scene(kind, 150.0, 0.8, eps_a_max=0.02, n=21,
+                                  terms=replace(models.DEFAULT_TERMS[kind],
+                                                **energy_terms({"n_D": n_D})))
         a, b = models.simulate(p, scene), models.simulate(q, scene)
         np.testing.assert_allclose(a.q, b.q, rtol=1e-9, atol=1e-6)
         np.testing.assert_allclose(a.eps_v, b.eps_v, rtol=1e-9, atol=1e-14)

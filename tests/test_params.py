@@ -3,7 +3,7 @@
 import pytest
 
 import models
-from models.params import REGISTRY, ParamError, field_of, has_cap, make_params
+from models.params import REGISTRY, ParamError, energy_terms, field_of, has_cap, make_params
 
 
 def test_defaults_fill_omitted_names():
@@ -39,6 +39,18 @@ def test_cap_used_only_when_all_four_are_given():
     assert not has_cap({k: v for k, v in full.items() if k != "k3"})
     with pytest.raises(ParamError, match="Delta1"):
         make_params({**full, "Delta1": 0.0})
+
+
+def test_energy_terms_follow_the_parameters():
+    """The cap where all four of its parameters are given; the exponent where `n_D` is free
+    or given other than 1/2 (a prior counts only through `free`)."""
+    cap = {"k1": 1e-5, "k2": 0.0, "k3": 0.0, "Delta1": 1e-4}
+    assert energy_terms({}) == {"cap": False, "exponent": False}
+    assert energy_terms(cap) == {"cap": True, "exponent": False}
+    assert energy_terms({"n_D": 0.5}) == {"cap": False, "exponent": False}
+    assert energy_terms({"n_D": 2.0})["exponent"]
+    assert energy_terms({"n_D": {"loc": 0.5, "scale": 1.0}}, free=["n_D"])["exponent"]
+    assert not energy_terms({"n_D": {"loc": 0.5, "scale": 1.0}}, free=["B0"])["exponent"]
 
 
 def test_rho_lp_star_relation():

@@ -56,6 +56,28 @@ def test_lost_contact_is_flagged(params):
     assert float(res.p[k - 1]) < 100e3
 
 
+def test_an_exponent_the_scene_was_not_built_for_is_named():
+    """A scene without the energy's exponent (`Terms.exponent`, the default) reads the seed's
+    `sqrt(Delta)`: at `n_D = 1/2` the curve equals the general energy's, with any other
+    `n_D` it ends at its first point as `EXPONENT`, finite, instead of returning the seed's
+    curve under another energy's name."""
+    from dataclasses import replace
+
+    scene = models.make_scene("drained_triaxial", 100.0, 0.8, eps_a_max=0.05, n=21)
+    general = scene.with_terms(replace(scene.terms, exponent=True))
+    p = models.make_params()
+    a, b = models.simulate(p, scene), models.simulate(p, general)
+    assert Status(int(a.status)) == Status.OK == Status(int(b.status))
+    np.testing.assert_allclose(a.q, b.q, rtol=1e-12)
+    np.testing.assert_allclose(a.eps_v, b.eps_v, rtol=1e-12, atol=1e-16)
+    other = p._replace(n_D=1.5)
+    res = models.simulate(other, scene)
+    assert Status(int(res.status)) == Status.EXPONENT and int(res.fail_index) == 0
+    assert np.all(np.isfinite(np.asarray(res.q)))
+    res = models.simulate(other, general)  # yields early (q/p <= 0.77 at this xi, n_D)
+    assert Status(int(res.status)) != Status.EXPONENT and int(res.fail_index) > 1
+
+
 def test_complete_curve_is_ok_and_finite(params):
     scene = models.make_scene("drained_triaxial", 100.0, 0.8, n=51)
     res = models.simulate(params, scene)

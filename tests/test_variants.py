@@ -8,6 +8,7 @@ import pytest
 
 import models
 from models import energy, families, rates
+from models.params import energy_terms
 from models.terms import Terms
 from models.variants import VARIANTS
 
@@ -20,6 +21,11 @@ NEW = ("friction", "critical", "lode", "hardening", "lode_hardening", "lode_dila
 VALUES = {"alpha1": 12.0}
 MODEL_VALUES = {"hardening_nD": {"n_D": 1.5}}
 REDUCED = dict(Tg="stationary", P_T=False, viscous=False)
+
+
+def _terms(model, **kw):
+    """The scene's terms, with the energy's as the parameters need them (as a job sets them)."""
+    return Terms(model=model, **energy_terms(MODEL_VALUES.get(model, {})), **kw)
 
 
 def _params(model, **extra):
@@ -44,7 +50,7 @@ def test_energy_balance_pointwise(model):
     """`sigma_added : v = pi : (d_t u)_added` for any `v` (reciprocity), and the dissipation
     `pi : (d_t u - d_t u_reversible) >= 0` (the relaxation rates are non-negative)."""
     p = _params(model)
-    terms = Terms(model=model, **REDUCED)
+    terms = _terms(model, **REDUCED)
     variant = VARIANTS[model]
     rng = np.random.default_rng(3)
     U, R, T = _random_states(rng)
@@ -75,7 +81,7 @@ def test_agrees_with_reference_integration(model, kind, p0, e0, direction):
                                     n, variant=model, direction=direction)
     assert np.max(np.abs(q)) > 0.3 * p0 * 1e3  # a curve that developed shear
     scene = models.make_scene(kind, p0, e0, axial_rate=1e-5, eps_a_max=eps_max, n=n,
-                              direction=direction, terms=Terms(model=model, **REDUCED))
+                              direction=direction, terms=_terms(model, **REDUCED))
     res = models.simulate(p, scene, models.SolverConfig("rk4", substeps=16))
     assert models.Status(int(res.status)) == models.Status.OK
     np.testing.assert_allclose(np.abs(np.asarray(res.eps_a)), np.abs(eps_a), atol=1e-12)
@@ -97,7 +103,7 @@ def test_agrees_with_reference_integration(model, kind, p0, e0, direction):
 def test_gradient_of_own_parameters_matches_finite_differences(model, names):
     p = _params(model)
     scene = models.make_scene("drained_triaxial", 150.0, 0.8, eps_a_max=0.1, n=21,
-                              terms=Terms(model=model))
+                              terms=_terms(model))
 
     def loss(x):
         r = models.simulate(p.with_values(dict(zip(names, x, strict=True))), scene)
@@ -115,7 +121,7 @@ def test_gradient_of_own_parameters_matches_finite_differences(model, names):
 
 def _drained(model, p0, e0, direction="compression", eps_max=0.25, **extra):
     scene = models.make_scene("drained_triaxial", p0, e0, eps_a_max=eps_max, n=101,
-                              direction=direction, terms=Terms(model=model))
+                              direction=direction, terms=_terms(model))
     r = models.simulate(_params(model, **extra), scene)
     assert models.Status(int(r.status)) == models.Status.OK
     return r
@@ -202,7 +208,7 @@ def test_hardening_shear_law_closed_form(model, kappa, sign):
     for c_h in (0.0, 3.0):
         extra = {"c_h": c_h, **({"kappa": kappa} if model != "hardening" else {})}
         p = _params(model, gamma0=0.0, **extra)
-        terms = Terms(model=model, **REDUCED)
+        terms = _terms(model, **REDUCED)
         for x_want in rng.uniform(0.05, 1.5, 8):
             u, v = _steady_shear(p, rng.uniform(1e-3, 4e-3), sign, 1.0 / x_want)
             assert float(steady_shear_ratio(u, p)) == pytest.approx(x_want, rel=1e-9)
@@ -221,7 +227,7 @@ def test_hardening_keeps_the_critical_state_reached_later():
     """Same end stress ratio as `critical`, 90 % of the peak at a larger strain."""
     def run(model, e0, **extra):
         scene = models.make_scene("drained_triaxial", 100.0, e0, eps_a_max=0.6, n=301,
-                                  terms=Terms(model=model))
+                                  terms=_terms(model))
         r = models.simulate(_params(model, alpha1=30.0, **extra), scene)
         assert models.Status(int(r.status)) == models.Status.OK
         q = np.asarray(r.q)
@@ -287,7 +293,7 @@ def test_lode_volume_one_neutral_line():
     signs = {}
     for model in ("lode_volume", "lode_hardening"):
         p = _params(model, kappa=kappa, gamma0=0.0, k_c=3.0)
-        terms = Terms(model=model, **REDUCED)
+        terms = _terms(model, **REDUCED)
         signs[model] = []
         for _ in range(12):
             Delta, rho = rng.uniform(1e-3, 4e-3), rng.uniform(1300.0, 1600.0)

@@ -122,7 +122,7 @@ def scene_of_test(job: Job, t, base, spec):
     validated curve and the curve resampled to the job's points. `UserError` names it."""
     import models
     from models.likelihood import solver_for
-    from models.params import has_cap
+    from models.params import energy_terms
     from models.scenes import check_initial_state
 
     df = load_curve(t.file, t.strain, t.group)
@@ -131,7 +131,8 @@ def scene_of_test(job: Job, t, base, spec):
                               axial_rate=t.axial_rate, eps_path=strain_path(r.eps_a.to_numpy()),
                               n=job.points, direction=t.direction,
                               terms=replace(models.DEFAULT_TERMS[t.kind], model=job.model,
-                                            cap=has_cap({**job.fixed, **job.priors})))
+                                            **energy_terms({**job.fixed, **job.priors},
+                                                           job.free)))
     try:
         check_initial_state(base, scene)
         models.integrate.check_solver(scene, solver_for(spec, scene))

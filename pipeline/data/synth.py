@@ -20,12 +20,13 @@ def make_synthetic(params_path, scene_paths, out_dir, noise_q_kpa=3.0, noise_v=5
     import models
 
     out = Path(out_dir)
-    params, cap = load_params(params_path, model=model)
+    params, energy = load_params(params_path, model=model)
+    cap = energy.get("cap", False)
     rng = np.random.default_rng(seed)
     tests = []
     curves = {}
     for sp in scene_paths:
-        scene = load_scene(sp, params, model=model, cap=cap)
+        scene = load_scene(sp, params, model=model, energy=energy)
         if scene.kind == "cyclic_triaxial":
             raise UserError(f"{sp}: synthetic calibration data need a monotonic scene")
         res = models.simulate(params, scene)
