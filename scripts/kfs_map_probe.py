@@ -4,19 +4,24 @@ relative to the test's peak measured stress: a look at what a variant can fit be
 Newton); the numbers are a point estimate, not a posterior (no diagnostics), and are
 labelled so where reports/kfs/README.md quotes them ("The energy's exponent"):
 
-    .venv/bin/python scripts/kfs_map_probe.py data/jobs/kfs-joint-hardening/job.toml \
-        data/jobs/kfs-joint-hardening_nD/job.toml
+    .venv/bin/python scripts/kfs_map_probe.py --out reports/kfs/map_probes.csv \
+        data/jobs/kfs-joint-hardening/job.toml data/jobs/kfs-joint-hardening_nD/job.toml
 
-About 7-10 minutes per joint job on one core (most of it compiling the potential).
+prints each job's MAP and writes one row per fitted test (`job, model, potential, test,
+kind, channel, rmse_over_peak, valid`) to `--out` and the MAP's parameters (`job,
+parameter, value`) beside it (`*_params.csv`), both replaced whole when the last job is
+done. About 7-10 minutes per joint job on one core (most of it compiling the potential).
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -24,9 +29,11 @@ sys.path.insert(0, str(ROOT))
 from models.likelihood import CHANNELS, OBSERVED, constrain, curves  # noqa: E402
 from pipeline.calibration import infer  # noqa: E402
 from pipeline.calibration.job import load_job  # noqa: E402
+from pipeline.io import write_csv  # noqa: E402
 
 
-def probe(path: str) -> None:
+def probe(path: str) -> tuple[list[dict], list[dict]]:
+    """The job's MAP: a row per fitted test and a row per parameter."""
     t0 = time.perf_counter()
     job = load_job(path)
     prob = infer.build_problem(job)
@@ -41,7 +48,8 @@ def probe(path: str) -> None:
     values = constrain(prob.spec, {n: latent[f"z_{n}"] for n in prob.spec.free}, prob.base)
     print(f"== {job.name}: MAP potential {potential:.2f} ({time.perf_counter() - t0:.0f} s)")
     print("   " + ", ".join(f"{k} = {float(v):.4g}" for k, v in values.items()))
-    rel = []
+    params = [{"job": job.name, "parameter": k, "value": float(v)} for k, v in values.items()]
+    rows, rel = [], []
     for (scene, ids), (sim, valid), obs in zip(prob.groups,
                                                curves(prob.spec, prob.base, prob.groups,
                                                       latent), prob.obs, strict=True):
@@ -51,11 +59,29 @@ def probe(path: str) -> None:
             v = np.asarray(valid[j])
             m, d = np.asarray(sim[channel][j])[v], obs[column][j][v]
             rel.append(np.sqrt(np.mean((m - d) ** 2)) / np.max(np.abs(obs[column][j])))
+            rows.append({"job": job.name, "model": job.model, "potential": float(potential),
+                         "test": job.tests[i].name, "kind": scene.kind, "channel": channel,
+                         "rmse_over_peak": float(rel[-1]), "valid": float(v.mean())})
             print(f"   {job.tests[i].name:6s} {scene.kind:20s} {channel:8s} "
                   f"RMSE/peak {rel[-1]:.3f}  valid {v.mean():.2f}")
     print(f"   median over the fitted tests {np.median(rel):.3f}")
+    return rows, params
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("jobs", nargs="+", help="job.toml files")
+    ap.add_argument("--out", type=Path, help="CSV of the fitted tests' RMSE at each MAP")
+    args = ap.parse_args()
+    rows, params = [], []
+    for job_path in args.jobs:
+        r, p = probe(job_path)
+        rows += r
+        params += p
+    if args.out:
+        write_csv(pd.DataFrame(rows), args.out)
+        write_csv(pd.DataFrame(params), args.out.with_name(f"{args.out.stem}_params.csv"))
 
 
 if __name__ == "__main__":
-    for job_path in sys.argv[1:]:
-        probe(job_path)
+    main()
