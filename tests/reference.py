@@ -65,7 +65,7 @@ def variant_coefficients(u_r, u_a, rho, P, variant):
     span = P["rho_cp"] - P["rho_lp"]
     rho_c = P["rho_lp"] + span * (1 - np.exp(-((3 * p_mean / P["h_c"]) ** P["n_c"])))
     psi = (rho_c - rho) / span
-    if variant == "lode_saturation":  # tanh written as exponentials, to share nothing
+    if variant.startswith("lode_saturation"):  # tanh as exponentials, to share nothing
         x = np.exp(2 * psi / P["psi_s"])
         a1 = a1 * (1 - P["k_c"] * P["psi_s"] * (x - 1) / (x + 1))
     else:

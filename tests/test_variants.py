@@ -15,11 +15,12 @@ from models.variants import VARIANTS
 from . import reference
 
 NEW = ("friction", "critical", "lode", "hardening", "lode_hardening", "lode_dilatancy",
-       "lode_saturation", "lode_volume", "hardening_nD")
+       "lode_saturation", "lode_volume", "hardening_nD", "lode_saturation_nD")
 # alpha1 of O(10) makes its term matter (u* ~ 1e-3); k_c, kappa at their defaults; the
-# energy's exponent away from the seed's 1/2 where a variant frees it
+# energy's exponent away from the seed's 1/2 where a variant frees it (1 for lode_saturation's
+# dense drained test: q/p <= sqrt(3/(2 xi n_D)) is 0.77 at 1.5, which it passes)
 VALUES = {"alpha1": 12.0}
-MODEL_VALUES = {"hardening_nD": {"n_D": 1.5}}
+MODEL_VALUES = {"hardening_nD": {"n_D": 1.5}, "lode_saturation_nD": {"n_D": 1.0}}
 REDUCED = dict(Tg="stationary", P_T=False, viscous=False)
 
 
@@ -99,7 +100,8 @@ def test_agrees_with_reference_integration(model, kind, p0, e0, direction):
                                               ("lode_dilatancy", ("kappa", "alpha1")),
                                               ("lode_saturation", ("psi_s", "k_c")),
                                               ("lode_volume", ("kappa", "lambda1")),
-                                              ("hardening_nD", ("n_D", "c_h"))])
+                                              ("hardening_nD", ("n_D", "c_h")),
+                                              ("lode_saturation_nD", ("n_D", "psi_s"))])
 def test_gradient_of_own_parameters_matches_finite_differences(model, names):
     p = _params(model)
     scene = models.make_scene("drained_triaxial", 150.0, 0.8, eps_a_max=0.1, n=21,

@@ -29,14 +29,15 @@ xi + 2 n_D + 4)`. `Delta_r` makes `B0` the stress scale at `Delta = Delta_r` wha
 
 from __future__ import annotations
 
-from . import hardening
-from .base import Variant
+from dataclasses import replace
 
-VARIANT = Variant(
-    "hardening_nD", "hardening with the energy's exponent n_D free: the stiffness grows "
-    "as P^(n_D/(1+n_D)) instead of the Hertz-like P^(1/3)",
-    strain_rate=hardening.VARIANT.strain_rate, stress=hardening.VARIANT.stress,
-    relaxation=hardening.VARIANT.relaxation, uses=hardening.VARIANT.uses,
-    params=hardening.VARIANT.params, free=(*hardening.VARIANT.free, "n_D"),
-    priors=hardening.VARIANT.priors, coordinates=hardening.VARIANT.coordinates,
+from . import hardening
+
+# the energy's exponent is a registry parameter (every variant reads it): freeing it is
+# the whole change, the rates are hardening's
+VARIANT = replace(
+    hardening.VARIANT, name="hardening_nD",
+    doc="hardening with the energy's exponent n_D free: the stiffness grows as "
+        "P^(n_D/(1+n_D)) instead of the Hertz-like P^(1/3)",
+    free=(*hardening.VARIANT.free, "n_D"),
 )

@@ -82,7 +82,12 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
                                          "target_accept": 0.99},
           # leads the drained set's whole-test LOO (13.1 +- 12.1 over lode_saturation) and
           # failed at 300 + 300 (r-hat 1.040, ESS 51, 3 divergences)
-          "kfs-drained-hardening_nD": {"warmup": 300, "samples": 1500, "target_accept": 0.95}}
+          "kfs-drained-hardening_nD": {"warmup": 300, "samples": 1500, "target_accept": 0.95},
+          # both mechanisms: the settings that passed the oedometer and undrained-both sets
+          "kfs-oedometer-lode_saturation_nD": {"warmup": 1000, "samples": 3000,
+                                               "target_accept": 0.99},
+          "kfs-undrained-both-lode_saturation_nD": {"warmup": 600, "samples": 1500,
+                                                    "target_accept": 0.995}}
 # not longer: kfs-undrained-lode_hardening (leads the compression-only set's LOO, failed at
 # 300 + 300) at 600 + 1500 and 0.99 had not finished 150 warmup iterations in 18 min on 2
 # cores (beside another job for 7 of them); stopped
