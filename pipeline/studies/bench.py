@@ -1,8 +1,9 @@
 """`gsh bench forward`: speed of the integrator, measured in one run on one machine.
 
 Prints compile time, time per curve after JIT, vmapped throughput, the gradient/forward
-time ratio and the ratio against SciPy's `solve_ivp` (LSODA and Radau) on the same
-equations, each with its `q` error against a tight-tolerance solution. Timings are
+time ratio, the cost of reading the energy's exponent `n_D` at 1/2 (`Terms.exponent`) and
+the ratio against SciPy's `solve_ivp` (LSODA and Radau) on the same equations, each with
+its `q` error against a tight-tolerance solution. Timings are
 medians of repeats in this process, pinned to one CPU core.
 """
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 import os
 import statistics
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -144,6 +146,16 @@ def run(args) -> int:
           f"curves/s, {t_batch / B * 1e3:.3f} ms per curve")
     print(f"  gradient / forward            {t_grad / t_loss:8.2f}      (target <= 5); "
           f"grad {t_grad * 1e3:.3f} ms, loss {t_loss * 1e3:.3f} ms")
+
+    # what leaving the energy's exponent out saves where n_D stays 1/2 (exact, not a
+    # reduction: the curves agree to rounding)
+    general = scene.with_terms(replace(scene.terms, exponent=True))
+    sim_n = jax.jit(lambda p: models.simulate(p, general, solver))
+    res_n = sim_n(p)
+    t_n = _median_time(lambda: sim_n(p).q.block_until_ready(), reps)
+    d_n = float(jnp.max(jnp.abs(res_n.q - res.q))) / qmax
+    print(f"  with the exponent n_D read    {t_n * 1e3:8.3f} ms   = {t_n / t_fwd:.2f}x the "
+          f"scene without it (Terms.exponent); q differs by {d_n:.1e}")
 
     print("  SciPy solve_ivp on the same equations (compiled JAX right-hand side):")
     best = None
