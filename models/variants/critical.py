@@ -51,7 +51,8 @@ def mean_stress(u: Array, rho: ArrayLike, p: Params) -> Array:
     """`(1-alpha) dw1/dDelta` at `u_s = 0` [Pa]: the isotropic stress of `Delta`, `rho`."""
     Delta = -jnp.sum(u)
     # forward mode: this sits inside the control's linearisation, where a reverse pass
-    # would cost more to compile and to run
+    # would cost more to compile and to run. The general energy (n_D read): a variant's
+    # hooks do not see the scene's terms, so `Terms.exponent` does not reach here
     _, dw = jax.jvp(lambda D: energy.w1_of_invariants(D, jnp.zeros_like(D), rho, p),
                     (Delta,), (jnp.ones_like(Delta),))
     return (1.0 - p.alpha) * dw
