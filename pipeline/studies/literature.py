@@ -98,7 +98,7 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
 # (1254 s): about 65 min more on 2 cores; stopped. kfs-drained-hardening_nD at 300 + 1500
 # and 0.95 (hardening's passing settings): 994 s for the warmup beside a MAP probe, about
 # 50 min for the draws; stopped and run at 300 + 300. Alone: warmup 430 s, 11 divergent;
-# 1 divergent in the first 375 draws (510 s), so stopped for 0.99
+# 1 divergent in the first 375 draws (510 s), so stopped for 0.99, which passes (77 min)
 # not longer: kfs-joint-hardening at 300 + 900 and target_accept 0.95 ran 165 leapfrog steps
 # per transition in its warmup (1357 s for the first 225 iterations, beside an SBC run):
 # about 2 h for the job on 2 cores; it runs at the default settings
