@@ -80,8 +80,8 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # the energy's exponent freed on hardening: the settings that passed hardening
           "kfs-oedometer-hardening_nD": {"warmup": 1000, "samples": 3000,
                                          "target_accept": 0.99},
-          # leads the drained set's whole-test LOO (13.1 +- 12.1 over lode_saturation) and
-          # failed at 300 + 300 (r-hat 1.040, ESS 51, 3 divergences)
+          # failed at 300 + 300 (r-hat 1.040, ESS 51, 3 divergences); at 0.95 (hardening's
+          # setting) one of the first 375 draws diverged; passes at 0.99 (77 min alone)
           "kfs-drained-hardening_nD": {"warmup": 300, "samples": 1500, "target_accept": 0.99},
           # both mechanisms: the settings that passed the oedometer and undrained-both sets
           "kfs-oedometer-lode_saturation_nD": {"warmup": 1000, "samples": 3000,
@@ -95,10 +95,7 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
 # cores (beside another job for 7 of them); stopped
 # not run to the end: kfs-joint-hardening_nD at 300 + 300 and 0.8 had step sizes of 0.002
 # and trees of the maximal depth (255 leapfrog steps) at 150 of 300 warmup iterations
-# (1254 s): about 65 min more on 2 cores; stopped. kfs-drained-hardening_nD at 300 + 1500
-# and 0.95 (hardening's passing settings): 994 s for the warmup beside a MAP probe, about
-# 50 min for the draws; stopped and run at 300 + 300. Alone: warmup 430 s, 11 divergent;
-# 1 divergent in the first 375 draws (510 s), so stopped for 0.99, which passes (77 min)
+# (1254 s): about 65 min more on 2 cores; stopped
 # not longer: kfs-joint-hardening at 300 + 900 and target_accept 0.95 ran 165 leapfrog steps
 # per transition in its warmup (1357 s for the first 225 iterations, beside an SBC run):
 # about 2 h for the job on 2 cores; it runs at the default settings
