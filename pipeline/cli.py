@@ -150,9 +150,23 @@ def cmd_export(args) -> int:
 
 def cmd_job_init(args) -> int:
     from pipeline.calibration.jobinit import init_job
+    from pipeline.io import UserError
 
+    fix: dict[str, float | None] = {}
+    for item in args.fix:
+        n, _, v = item.partition("=")
+        try:
+            fix[n.strip()] = float(v) if v else None
+        except ValueError:
+            raise UserError(f"--fix {item}: the value is not a number") from None
+    sampler = {}
+    for item in args.sampler:
+        k, eq, v = item.partition("=")
+        if not eq:
+            raise UserError(f"--sampler {item}: write KEY=VALUE, e.g. target_accept=0.95")
+        sampler[k.strip()] = v.strip()
     out = init_job(args.tests, args.model, args.out, name=args.name, e_min=args.e_min,
-                   e_max=args.e_max, force=args.force)
+                   e_max=args.e_max, force=args.force, fix=fix, sampler=sampler)
     print(f"wrote {out}; check its priors and fixed values, then run: gsh infer {out}")
     return 0
 
@@ -230,6 +244,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the sand's minimum void ratio (sets rho_cp = rho_s/(1+e_min))")
     jip.add_argument("--e-max", type=float, default=None,
                      help="the sand's maximum void ratio (sets rho_lp = rho_s/(1+e_max))")
+    jip.add_argument("--fix", action="append", default=[], metavar="NAME[=VALUE]",
+                     help="take a free parameter out of the calibration, at VALUE (SI) or "
+                     "at its prior median; repeatable (what a report's 'not constrained by "
+                     "the data' suggests)")
+    jip.add_argument("--sampler", action="append", default=[], metavar="KEY=VALUE",
+                     help="a [sampler] setting, e.g. samples=1500 or target_accept=0.95; "
+                     "repeatable")
     jip.add_argument("--force", action="store_true", help="overwrite an existing job file")
     jip.set_defaults(func=cmd_job_init)
 
@@ -302,7 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="infer: posterior error and width against wall time over solver "
                     "settings and draw counts (writes inference_cost.csv to --out)")
     bp.add_argument("--out", default=None,
-                    help="stability, accuracy, sbc, peers: folder for the CSV tables and figures")
+                    help="forward, stability, accuracy, sbc, peers: folder for the CSV "
+                    "tables and figures")
     bp.set_defaults(func=cmd_bench)
     return ap
 

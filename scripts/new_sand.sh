@@ -1,12 +1,17 @@
 #!/usr/bin/env bash
 # The new-sand check (issue "GSH that describes real sand", item 7), as a new user runs
 # it: three drained tests of a sand the variants' defaults were never tuned on, its index
-# void ratios as rho_cp and rho_lp, `gsh job init --model hardening`, `gsh infer`.
+# void ratios as rho_cp and rho_lp, `gsh job init --model hardening`, `gsh infer`; then
+# the user's next step that the report suggests: the parameter the data do not constrain
+# (h_c) fixed at its prior median, a longer run at a higher target acceptance.
 # No measured curves of a second sand are at hand, so the "sand" is synthetic: von
 # Wolffersdorff hypoplasticity with parameter values of the kind published for Toyoura
 # sand (data/new_sand/hypoplastic_truth.json; e_min 0.61, e_max 0.98), 5 kPa and 5e-4
 # noise. A model mismatch like real data's (hypoplastic truth, GSH fitted), NOT a real
-# sand. Writes reports/new_sand/ (the run's tables and its log).
+# sand. Writes reports/new_sand/ (first run) and reports/new_sand/fixed_h_c/ (next step),
+# each with the run's tables and its log.
+#   bash scripts/new_sand.sh            both steps
+#   bash scripts/new_sand.sh --next     the second step only
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT="$PWD"
@@ -17,10 +22,21 @@ trap 'rm -rf "$WORK"' EXIT
     --scene data/new_sand/scene_dense.json data/new_sand/scene_medium.json \
     data/new_sand/scene_loose.json --out "$WORK" --noise-q-kpa 5 --noise-v 0.0005 --seed 1
 cp data/new_sand/tests.csv "$WORK/"
-.venv/bin/gsh job init "$WORK/tests.csv" --model hardening --out "$WORK/hardening/job.toml" \
-    --e-min 0.61 --e-max 0.98
-(cd "$WORK" && "$ROOT/.venv/bin/gsh" infer hardening/job.toml) 2>&1 | tee "$WORK/infer.log"
-mkdir -p reports/new_sand
-cp "$WORK"/runs/hardening/{diagnostics.json,metrics.csv,params_fitted.json,summary.csv} \
-    "$WORK/infer.log" "$WORK/hardening/job.toml" reports/new_sand/
-echo "wrote reports/new_sand/"
+
+run() {  # run NAME DEST [job init options...]
+    local name="$1" dest="$2"
+    shift 2
+    .venv/bin/gsh job init "$WORK/tests.csv" --model hardening --name "$name" \
+        --out "$WORK/$name/job.toml" --e-min 0.61 --e-max 0.98 "$@"
+    (cd "$WORK" && "$ROOT/.venv/bin/gsh" infer "$name/job.toml") 2>&1 | tee "$WORK/infer.log"
+    mkdir -p "$dest"
+    cp "$WORK/runs/$name"/{diagnostics.json,metrics.csv,params_fitted.json,summary.csv} \
+        "$WORK/infer.log" "$WORK/$name/job.toml" "$dest/"
+    echo "wrote $dest/"
+}
+
+if [[ "${1:-}" != "--next" ]]; then
+    run hardening reports/new_sand
+fi
+run hardening_fixed_h_c reports/new_sand/fixed_h_c --fix h_c \
+    --sampler target_accept=0.95 --sampler samples=1500

@@ -143,3 +143,26 @@ def test_sbc_draws_not_a_multiple_of_thin_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "--draws 401 is not a multiple of --thin 4" in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "s").exists()
+
+
+@pytest.mark.slow
+def test_bench_forward_writes_its_figures(tmp_path):
+    # a subprocess: the benchmark pins its own process to one core
+    out = tmp_path / "bench"
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "bench", "forward",
+                           "--repeats", "2", "--batch", "3", "--out", str(out)],
+                          capture_output=True, text=True, cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    df = pd.read_csv(out / "forward.csv").set_index("figure")
+    for fig in ("compile", "forward", "batch_per_curve", "grad_over_loss",
+                "speedup_one_curve", "speedup_batch"):
+        assert np.isfinite(df.loc[fig, "value"]) and df.loc[fig, "value"] > 0, fig
+    assert df.loc["batch_size", "value"] == 3
+    # the default solver against the tight reference: the README's error class
+    assert df.loc["forward_q_error", "value"] < 1e-4
+    # the exponent read at n_D = 1/2 is the seed's energy, to rounding
+    assert df.loc["exponent_q_difference", "value"] < 1e-12
+    assert set(df.commit) != {""} and df.cores.min() >= 1
+    printed = f"{df.loc['forward', 'value']:.3f} ms"
+    assert printed in proc.stdout

@@ -159,6 +159,42 @@ def test_job_init_cli_refuses_to_overwrite(tmp_path, capsys):
     assert 'model = "alpha1"' in out.read_text()
 
 
+def test_job_init_fix_and_sampler(tmp_path, capsys):
+    """`--fix NAME` takes a parameter out of the calibration at its prior median (the
+    written prior's loc), `--fix NAME=VALUE` at VALUE; `--sampler` sets [sampler] keys."""
+    table = _table(tmp_path, ROWS)
+    plain = load_job(init_job(table, "hardening", tmp_path / "a.toml", e_min=0.677,
+                              e_max=1.054))
+    out = tmp_path / "b.toml"
+    assert main(["job", "init", str(table), "--model", "hardening", "--out", str(out),
+                 "--e-min", "0.677", "--e-max", "1.054", "--fix", "h_c", "--fix", "c_h=2.5",
+                 "--sampler", "target_accept=0.95", "--sampler", "samples=1500"]) == 0
+    job = load_job(out)
+    assert list(job.free) == [n for n in plain.free if n not in ("h_c", "c_h")]
+    assert job.fixed["h_c"] == pytest.approx(plain.priors["h_c"]["loc"])
+    assert job.fixed["c_h"] == 2.5
+    assert "h_c" not in job.priors and "c_h" not in job.priors
+    assert job.setting("target_accept") == 0.95 and job.samples == 1500
+    assert job.fixed["rho_cp"] == plain.fixed["rho_cp"]
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--fix", "phi_c"], "--fix phi_c: not a free parameter of hardening"),
+    (["--fix", "h_c=big"], "--fix h_c=big: the value is not a number"),
+    (["--sampler", "samples"], "--sampler samples: write KEY=VALUE"),
+    (["--sampler", "steps=3"], "--sampler steps: unknown key"),
+    (["--sampler", "warmup=1.5"], "--sampler warmup=1.5: must be an integer"),
+])
+def test_job_init_fix_and_sampler_errors(tmp_path, capsys, extra, message):
+    table = _table(tmp_path, ROWS)
+    out = tmp_path / "j.toml"
+    assert main(["job", "init", str(table), "--model", "hardening", "--out", str(out),
+                 *extra]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
 def test_curve_loader_uses_the_schema_columns(tmp_path):
     from pipeline.data.curves import load_curve
 

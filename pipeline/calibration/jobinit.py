@@ -76,7 +76,8 @@ class JobTemplate:
     description: str = ""
     fixed: dict[str, float] = field(default_factory=dict)
     prior_loc: dict[str, float] = field(default_factory=dict)  # centres beside the defaults
-    sampler: dict[str, int] = field(default_factory=lambda: {
+    free: tuple[str, ...] | None = None  # None: the model's registered free parameters
+    sampler: dict[str, int | float] = field(default_factory=lambda: {
         k: default("sampler", k) for k in ("chains", "warmup", "samples", "seed")})
     header: str = ""
 
@@ -117,7 +118,7 @@ def job_text(tpl: JobTemplate, tests: list[dict]) -> str:
             if t.get(k.name) is not None and not (k.name == "holdout" and not t[k.name]):
                 lines.append(f"{k.name} = {_toml(t[k.name])}")
         lines.append("")
-    free = FREE[tpl.model]
+    free = list(tpl.free) if tpl.free is not None else FREE[tpl.model]
     where = "models/hypoplastic.py" if tpl.model == "hypoplastic" else "models/params.py"
     lines += ["[params]", "# calibrated; the others are fixed below or take their registry "
               f"defaults ({where})", f"free = {json.dumps(free)}", "",
@@ -203,14 +204,26 @@ def read_test_table(path: Path) -> list[dict]:
     return rows
 
 
+def prior_median(model: str, name: str, prior_loc: dict[str, float]) -> float:
+    """The prior median a job of `model` gives the free parameter `name`."""
+    from models.families import registry
+
+    return float(prior_loc.get(name, PRIORS[model].get(name, {}).get(
+        "loc", registry(model)[name].default)))
+
+
 def init_job(table: str | Path, model: str, out: str | Path, name: str | None = None,
              e_min: float | None = None, e_max: float | None = None,
-             force: bool = False) -> Path:
+             force: bool = False, fix: dict[str, float | None] | None = None,
+             sampler: dict[str, str | float] | None = None) -> Path:
     """Write a job for the tests of `table` to `out` and return its path.
 
     `e_min`, `e_max` (index void ratios of the sand) set `rho_cp = rho_s/(1+e_min)` and
     `rho_lp = rho_s/(1+e_max)`; without them the registry's densities are used, and a test
-    whose `e0` lies outside them is refused with the remedy.
+    whose `e0` lies outside them is refused with the remedy. `fix` takes free parameters
+    out of the calibration, each at the value given or, for `None`, at its prior median
+    (what a report's "not constrained by the data" suggests); `sampler` overrides
+    `[sampler]` keys.
     """
     from models import families
     from models.scenes import check_initial_state, make_scene
@@ -233,6 +246,30 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
             raise UserError(f"{table}: tests of different rho_s ({sorted(rho_s)}) share one "
                             "sand's index densities")
         fixed, prior_loc = index_values(model, rho_s.pop(), e_min, e_max)
+    free = list(FREE[model])
+    for n, v in (fix or {}).items():
+        if n not in free:
+            raise UserError(f"--fix {n}: not a free parameter of {model} (free: "
+                            f"{', '.join(FREE[model])})")
+        free.remove(n)
+        fixed[n] = prior_median(model, n, prior_loc) if v is None else float(v)
+        prior_loc.pop(n, None)
+    if not free:
+        raise UserError(f"--fix: every free parameter of {model} is fixed; nothing to "
+                        "calibrate")
+    settings = {k: default("sampler", k) for k in ("chains", "warmup", "samples", "seed")}
+    for k, v in (sampler or {}).items():
+        key = next((s for s in JOB["sampler"] if s.name == k), None)
+        if key is None:
+            raise UserError(f"--sampler {k}: unknown key (known: "
+                            f"{', '.join(s.name for s in JOB['sampler'])})")
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise UserError(f"--sampler {k}={v}: not a number") from None
+        if key.type == "integer" and x != int(x):
+            raise UserError(f"--sampler {k}={v}: must be an integer")
+        settings[k] = int(x) if key.type == "integer" else x
     try:
         params = families.make(model, {**FIXED[model], **fixed, **prior_loc})
     except ValueError as exc:
@@ -253,7 +290,7 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
         t["file"] = Path(os.path.relpath(r["_path"].resolve(), base)).as_posix()
         tests.append(t)
     tpl = JobTemplate(name=name, model=model, output=f"runs/{name}", fixed=fixed,
-                      prior_loc=prior_loc,
+                      prior_loc=prior_loc, free=tuple(free), sampler=settings,
                       header=f"written by gsh job init from {table.name}")
     text = job_text(tpl, tests)
     from pipeline.calibration.job import load_job

@@ -4,15 +4,21 @@ Prints compile time, time per curve after JIT, vmapped throughput, the gradient/
 time ratio, the cost of reading the energy's exponent `n_D` at 1/2 (`Terms.exponent`) and
 the ratio against SciPy's `solve_ivp` (LSODA and Radau) on the same equations, each with
 its `q` error against a tight-tolerance solution. Timings are
-medians of repeats in this process, pinned to one CPU core.
+medians of repeats in this process, pinned to one CPU core. With `--out` the same figures
+go to `forward.csv` (one row per figure, with the machine, the commit and the date), so a
+number quoted in the README can be traced to a file.
 """
 
 from __future__ import annotations
 
+import datetime
 import os
+import platform
 import statistics
+import subprocess
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -24,6 +30,41 @@ def _median_time(f, repeats: int) -> float:
         f()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+def machine() -> dict[str, str]:
+    """What a timing was measured on: CPU, cores this process may use, versions, commit."""
+    import jax
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True, cwd=Path(__file__).parent, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {"cpu": cpu, "cores": str(cores), "python": platform.python_version(),
+            "jax": jax.__version__, "commit": commit or "unknown",
+            "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")}
+
+
+def write_figures(rows: list[dict], out: str | Path, name: str) -> Path:
+    """The figures a benchmark printed, one row each, with `machine()` on every row."""
+    import pandas as pd
+
+    from pipeline.io import write_csv
+
+    facts = machine()
+    path = Path(out) / name
+    write_csv(pd.DataFrame([{**r, **facts} for r in rows]), path)
+    return path
 
 
 def _scipy_curve(method, rtol, p, scene):
@@ -139,12 +180,18 @@ def run(args) -> int:
     t_loss = _median_time(lambda: f_loss(p).block_until_ready(), reps)
     t_grad = _median_time(lambda: jax.block_until_ready(g_loss(p)), reps)
 
+    rows = [{"figure": "compile", "value": compile_s, "unit": "s"},
+            {"figure": "forward", "value": t_fwd * 1e3, "unit": "ms"},
+            {"figure": "forward_q_error", "value": err, "unit": "relative"},
+            {"figure": "batch_per_curve", "value": t_batch / B * 1e3, "unit": "ms"},
+            {"figure": "batch_size", "value": B, "unit": "curves"},
+            {"figure": "grad_over_loss", "value": t_grad / t_loss, "unit": "ratio"}]
     print(f"  compile (first call)          {compile_s:8.2f} s")
     print(f"  forward, one curve            {t_fwd * 1e3:8.3f} ms   (target <= 1 ms); "
           f"q error {err:.1e}")
     print(f"  vmapped batch of {B}          {t_batch * 1e3:8.1f} ms   = {B / t_batch:,.0f} "
           f"curves/s, {t_batch / B * 1e3:.3f} ms per curve")
-    print(f"  gradient / forward            {t_grad / t_loss:8.2f}      (target <= 5); "
+    print(f"  gradient / forward            {t_grad / t_loss:8.2f}      (target <= 2); "
           f"grad {t_grad * 1e3:.3f} ms, loss {t_loss * 1e3:.3f} ms")
 
     # what leaving the energy's exponent out saves where n_D stays 1/2 (exact, not a
@@ -156,6 +203,8 @@ def run(args) -> int:
     d_n = float(jnp.max(jnp.abs(res_n.q - res.q))) / qmax
     print(f"  with the exponent n_D read    {t_n * 1e3:8.3f} ms   = {t_n / t_fwd:.2f}x the "
           f"scene without it (Terms.exponent); q differs by {d_n:.1e}")
+    rows += [{"figure": "exponent_over_forward", "value": t_n / t_fwd, "unit": "ratio"},
+             {"figure": "exponent_q_difference", "value": d_n, "unit": "relative"}]
 
     print("  SciPy solve_ivp on the same equations (compiled JAX right-hand side):")
     best = None
@@ -167,13 +216,26 @@ def run(args) -> int:
                 t = _median_time(run_s, max(3, reps // 5))
                 print(f"    {method:5s} rtol {rtol:.0e}: {t * 1e3:8.1f} ms, q error {e:.1e}, "
                       f"{nfev} evaluations")
+                rows += [{"figure": f"scipy_{method}", "value": t * 1e3, "unit": "ms",
+                          "note": f"rtol {rtol:.0e}, q error {e:.1e}, {nfev} evaluations"}]
                 if best is None or t < best[1]:
                     best = (method, t, e)
                 break
     method, t_sp, e_sp = best
     print(f"  speed-up vs SciPy ({method}, error {e_sp:.1e} vs {err:.1e}): "
-          f"one curve {t_sp / t_fwd:,.0f}x (target >= 10), "
-          f"per curve in the batch {t_sp / (t_batch / B):,.0f}x (target >= 100)")
+          f"one curve {t_sp / t_fwd:,.0f}x (target >= 100), "
+          f"per curve in the batch {t_sp / (t_batch / B):,.0f}x (target >= 300)")
+    rows += [{"figure": "speedup_one_curve", "value": t_sp / t_fwd, "unit": "ratio",
+              "note": f"against {method}"},
+             {"figure": "speedup_batch", "value": t_sp / (t_batch / B), "unit": "ratio",
+              "note": f"against {method}"}]
+    for r in rows:
+        r.setdefault("note", "")
+        r["pinned"] = pinned
+        r["repeats"] = reps
+    if args.out:
+        path = write_figures(rows, args.out, "forward.csv")
+        print(f"  wrote {path}")
     return 0
 
 
