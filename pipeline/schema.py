@@ -327,6 +327,13 @@ def render_markdown() -> str:
         "",
         *_table(TEST_TABLE),
         "",
+        "`gsh job init TESTS.csv --model NAME --out JOB.toml` options beside the table: "
+        "`--e-min`, `--e-max` (the sand's index void ratios: GSH's `rho_cp = "
+        "rho_s/(1+e_min)`, `rho_lp = rho_s/(1+e_max)`; hypoplasticity's prior centres of "
+        "`e_d0`, `e_c0`, `e_i0`), `--fix NAME[=VALUE]` (a free parameter taken out of the "
+        "calibration, at VALUE in SI units or at its prior median; repeatable), `--sampler "
+        "KEY=VALUE` (a `[sampler]` key above; repeatable), `--name`, `--force`.",
+        "",
     ]
     return "\n".join(lines)
 
