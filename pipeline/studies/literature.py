@@ -86,10 +86,9 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # both mechanisms: the settings that passed the oedometer and undrained-both sets
           "kfs-oedometer-lode_saturation_nD": {"warmup": 1000, "samples": 3000,
                                                "target_accept": 0.99},
+          # passes at these settings (83 min alone on 2 cores, 2 divergences in the warmup)
           "kfs-undrained-both-lode_saturation_nD": {"warmup": 600, "samples": 1500,
                                                     "target_accept": 0.995}}
-# kfs-undrained-both-lode_saturation_nD at these settings was stopped in its warmup beside
-# another job (MAP potential 1732.5); no row in the tables yet
 # not longer: kfs-undrained-lode_hardening (leads the compression-only set's LOO, failed at
 # 300 + 300) at 600 + 1500 and 0.99 had not finished 150 warmup iterations in 18 min on 2
 # cores (beside another job for 7 of them); stopped
