@@ -2,8 +2,10 @@
 # The new-sand check (issue "GSH that describes real sand", item 7), as a new user runs
 # it: three drained tests of a sand the variants' defaults were never tuned on, its index
 # void ratios as rho_cp and rho_lp, `gsh job init --model hardening`, `gsh infer`; then
-# the user's next step that the report suggests: the parameter the data do not constrain
-# (h_c) fixed at its prior median, a longer run at a higher target acceptance.
+# the user's next step that the report suggests: the parameter the data do not narrow
+# (h_c: posterior as wide as its prior, but shifted to 2 e-folds below the prior median)
+# fixed at the first run's posterior median, 4.9e8 Pa (reports/new_sand/params_fitted.json),
+# and a longer run at a higher target acceptance.
 # No measured curves of a second sand are at hand, so the "sand" is synthetic: von
 # Wolffersdorff hypoplasticity with parameter values of the kind published for Toyoura
 # sand (data/new_sand/hypoplastic_truth.json; e_min 0.61, e_max 0.98), 5 kPa and 5e-4
@@ -38,5 +40,5 @@ run() {  # run NAME DEST [job init options...]
 if [[ "${1:-}" != "--next" ]]; then
     run hardening reports/new_sand
 fi
-run hardening_fixed_h_c reports/new_sand/fixed_h_c --fix h_c \
+run hardening_fixed_h_c reports/new_sand/fixed_h_c --fix h_c=4.9e8 \
     --sampler target_accept=0.95 --sampler samples=1500
