@@ -46,6 +46,8 @@ def _tables() -> tuple[dict, dict, dict]:
 
 FREE, PRIORS, FIXED = _tables()
 E_I0_PER_E_C0 = 1.15  # Herle & Gudehus' rule for e_i0 when only e_max is known
+# the [sampler] keys a written job states even at their defaults
+SAMPLER_WRITTEN = {k: default("sampler", k) for k in ("chains", "warmup", "samples", "seed")}
 
 
 def index_values(model: str, rho_s: float, e_min: float, e_max: float
@@ -77,8 +79,7 @@ class JobTemplate:
     fixed: dict[str, float] = field(default_factory=dict)
     prior_loc: dict[str, float] = field(default_factory=dict)  # centres beside the defaults
     free: tuple[str, ...] | None = None  # None: the model's registered free parameters
-    sampler: dict[str, int | float] = field(default_factory=lambda: {
-        k: default("sampler", k) for k in ("chains", "warmup", "samples", "seed")})
+    sampler: dict[str, int | float] = field(default_factory=lambda: dict(SAMPLER_WRITTEN))
     header: str = ""
 
 
@@ -257,7 +258,7 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
     if not free:
         raise UserError(f"--fix: every free parameter of {model} is fixed; nothing to "
                         "calibrate")
-    settings = {k: default("sampler", k) for k in ("chains", "warmup", "samples", "seed")}
+    settings = dict(SAMPLER_WRITTEN)
     for k, v in (sampler or {}).items():
         key = next((s for s in JOB["sampler"] if s.name == k), None)
         if key is None:

@@ -44,9 +44,14 @@ def machine() -> dict[str, str]:
                 break
     except OSError:
         pass
+    here = Path(__file__).parent
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True, cwd=Path(__file__).parent, timeout=10).stdout.strip()
+                                text=True, cwd=here, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, cwd=here, timeout=10).stdout
+        if commit and dirty.strip():
+            commit += "+uncommitted"  # the timing is of code that no commit holds
     except (OSError, subprocess.SubprocessError):
         commit = ""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()

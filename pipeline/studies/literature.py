@@ -86,7 +86,8 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # both mechanisms: the settings that passed the oedometer and undrained-both sets
           "kfs-oedometer-lode_saturation_nD": {"warmup": 1000, "samples": 3000,
                                                "target_accept": 0.99},
-          # passes at these settings (83 min alone on 2 cores, 2 divergences in the warmup)
+          # passes at these settings (83 min alone on 2 cores; 12 divergent transitions in
+          # the warmup, none in the draws)
           "kfs-undrained-both-lode_saturation_nD": {"warmup": 600, "samples": 1500,
                                                     "target_accept": 0.995}}
 # not longer: kfs-undrained-lode_hardening (leads the compression-only set's LOO, failed at
