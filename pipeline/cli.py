@@ -152,13 +152,10 @@ def cmd_job_init(args) -> int:
     from pipeline.calibration.jobinit import init_job
     from pipeline.io import UserError
 
-    fix: dict[str, float | None] = {}
+    fix: dict[str, str | None] = {}
     for item in args.fix:
         n, _, v = item.partition("=")
-        try:
-            fix[n.strip()] = float(v) if v else None
-        except ValueError:
-            raise UserError(f"--fix {item}: the value is not a number") from None
+        fix[n.strip()] = v.strip() or None
     sampler = {}
     for item in args.sampler:
         k, eq, v = item.partition("=")

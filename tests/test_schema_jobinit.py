@@ -159,7 +159,7 @@ def test_job_init_cli_refuses_to_overwrite(tmp_path, capsys):
     assert 'model = "alpha1"' in out.read_text()
 
 
-def test_job_init_fix_and_sampler(tmp_path, capsys):
+def test_job_init_fix_and_sampler(tmp_path):
     """`--fix NAME` takes a parameter out of the calibration at its prior median (the
     written prior's loc), `--fix NAME=VALUE` at VALUE; `--sampler` sets [sampler] keys."""
     table = _table(tmp_path, ROWS)

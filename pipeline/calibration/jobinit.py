@@ -129,9 +129,9 @@ def job_text(tpl: JobTemplate, tests: list[dict]) -> str:
         lines.append(f"{k} = {_toml(float(v))}  # [{REGISTRY[k].unit}] {REGISTRY[k].doc}")
     for n in free:
         pr = PRIORS[tpl.model].get(n, {})
-        loc = tpl.prior_loc.get(n, pr.get("loc", REGISTRY[n].default))
+        loc = prior_median(tpl.model, n, tpl.prior_loc)
         lines += ["", f"[params.priors.{n}]  # {REGISTRY[n].doc}",
-                  f"loc = {_toml(float(loc))}  # prior median [{REGISTRY[n].unit}]",
+                  f"loc = {_toml(loc)}  # prior median [{REGISTRY[n].unit}]",
                   f"scale = {_toml(float(pr.get('scale', REGISTRY[n].prior_scale)))}  "
                   "# sd in the sampling coordinate (docs/inputs.md)"]
     lines += ["", "[sampler]  # pass needs max r-hat <= 1.01, bulk ESS >= 400, no divergences"]
@@ -205,8 +205,16 @@ def read_test_table(path: Path) -> list[dict]:
     return rows
 
 
+def _number(label: str, v: str | float, message: str = "not a number") -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        raise UserError(f"{label}: {message}") from None
+
+
 def prior_median(model: str, name: str, prior_loc: dict[str, float]) -> float:
-    """The prior median a job of `model` gives the free parameter `name`."""
+    """The prior median a job of `model` gives the free parameter `name` (`prior_loc`:
+    centres that differ from the model's registered ones)."""
     from models.families import registry
 
     return float(prior_loc.get(name, PRIORS[model].get(name, {}).get(
@@ -215,7 +223,7 @@ def prior_median(model: str, name: str, prior_loc: dict[str, float]) -> float:
 
 def init_job(table: str | Path, model: str, out: str | Path, name: str | None = None,
              e_min: float | None = None, e_max: float | None = None,
-             force: bool = False, fix: dict[str, float | None] | None = None,
+             force: bool = False, fix: dict[str, str | float | None] | None = None,
              sampler: dict[str, str | float] | None = None) -> Path:
     """Write a job for the tests of `table` to `out` and return its path.
 
@@ -253,7 +261,8 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
             raise UserError(f"--fix {n}: not a free parameter of {model} (free: "
                             f"{', '.join(FREE[model])})")
         free.remove(n)
-        fixed[n] = prior_median(model, n, prior_loc) if v is None else float(v)
+        fixed[n] = (prior_median(model, n, prior_loc) if v is None
+                    else _number(f"--fix {n}={v}", v, "the value is not a number"))
         prior_loc.pop(n, None)
     if not free:
         raise UserError(f"--fix: every free parameter of {model} is fixed; nothing to "
@@ -264,10 +273,7 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
         if key is None:
             raise UserError(f"--sampler {k}: unknown key (known: "
                             f"{', '.join(s.name for s in JOB['sampler'])})")
-        try:
-            x = float(v)
-        except (TypeError, ValueError):
-            raise UserError(f"--sampler {k}={v}: not a number") from None
+        x = _number(f"--sampler {k}={v}", v)
         if key.type == "integer" and x != int(x):
             raise UserError(f"--sampler {k}={v}: must be an integer")
         settings[k] = int(x) if key.type == "integer" else x

@@ -60,15 +60,16 @@ def machine() -> dict[str, str]:
             "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")}
 
 
-def write_figures(rows: list[dict], out: str | Path, name: str) -> Path:
-    """The figures a benchmark printed, one row each, with `machine()` on every row."""
+def write_figures(rows: list[dict], out: str | Path, name: str, **setting) -> Path:
+    """The figures a benchmark printed, one row each, with the run's `setting` and
+    `machine()` on every row."""
     import pandas as pd
 
     from pipeline.io import write_csv
 
-    facts = machine()
+    facts = {**setting, **machine()}
     path = Path(out) / name
-    write_csv(pd.DataFrame([{**r, **facts} for r in rows]), path)
+    write_csv(pd.DataFrame([{**r, "note": r.get("note", ""), **facts} for r in rows]), path)
     return path
 
 
@@ -234,12 +235,8 @@ def run(args) -> int:
               "note": f"against {method}"},
              {"figure": "speedup_batch", "value": t_sp / (t_batch / B), "unit": "ratio",
               "note": f"against {method}"}]
-    for r in rows:
-        r.setdefault("note", "")
-        r["pinned"] = pinned
-        r["repeats"] = reps
     if args.out:
-        path = write_figures(rows, args.out, "forward.csv")
+        path = write_figures(rows, args.out, "forward.csv", pinned=pinned, repeats=reps)
         print(f"  wrote {path}")
     return 0
 
