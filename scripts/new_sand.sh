@@ -5,15 +5,18 @@
 # the user's next step that the report suggests: the parameter the data do not narrow
 # (h_c: posterior as wide as its prior, but shifted to 2 e-folds below the prior median)
 # fixed at the first run's posterior median, 4.9e8 Pa (reports/new_sand/params_fitted.json),
-# and a longer run at a higher target acceptance.
+# and a longer run at a higher target acceptance; then, as that still diverged with the
+# two chains' step sizes 2.3x apart (an adaptation too short), the step the report named
+# next: twice the warmup and target_accept 0.99, what the KFS drained runs needed.
 # No measured curves of a second sand are at hand, so the "sand" is synthetic: von
 # Wolffersdorff hypoplasticity with parameter values of the kind published for Toyoura
 # sand (data/new_sand/hypoplastic_truth.json; e_min 0.61, e_max 0.98), 5 kPa and 5e-4
 # noise. A model mismatch like real data's (hypoplastic truth, GSH fitted), NOT a real
-# sand. Writes reports/new_sand/ (first run) and reports/new_sand/fixed_h_c/ (next step),
-# each with the run's tables and its log.
-#   bash scripts/new_sand.sh            both steps
+# sand. Writes reports/new_sand/ (first run), reports/new_sand/fixed_h_c/ (next step) and
+# reports/new_sand/fixed_h_c_0.99/ (the third), each with the run's tables and its log.
+#   bash scripts/new_sand.sh            all three steps
 #   bash scripts/new_sand.sh --next     the second step only
+#   bash scripts/new_sand.sh --third    the third step only
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT="$PWD"
@@ -37,8 +40,16 @@ run() {  # run NAME DEST [job init options...]
     echo "wrote $dest/"
 }
 
-if [[ "${1:-}" != "--next" ]]; then
+step="${1:-all}"
+case "$step" in all | --next | --third) ;; *) echo "new_sand.sh: unknown option $step (--next or --third)" >&2; exit 2 ;; esac
+if [[ "$step" == all ]]; then
     run hardening reports/new_sand
 fi
-run hardening_fixed_h_c reports/new_sand/fixed_h_c --fix h_c=4.9e8 \
-    --sampler target_accept=0.95 --sampler samples=1500
+if [[ "$step" == all || "$step" == --next ]]; then
+    run hardening_fixed_h_c reports/new_sand/fixed_h_c --fix h_c=4.9e8 \
+        --sampler target_accept=0.95 --sampler samples=1500
+fi
+if [[ "$step" == all || "$step" == --third ]]; then
+    run hardening_fixed_h_c_0.99 reports/new_sand/fixed_h_c_0.99 --fix h_c=4.9e8 \
+        --sampler target_accept=0.99 --sampler warmup=1000 --sampler samples=1500
+fi
