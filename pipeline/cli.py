@@ -110,6 +110,8 @@ def cmd_infer(args) -> int:
     if "slowest" in diag:
         print(f"  slowest to mix: {slowest_text(diag['slowest'])}; more draws ([sampler] "
               "samples), or fix what the tests do not constrain (report.html)")
+    for warning in diag.get("warnings", []):
+        print(f"  warning: {warning}")
     for n, v in {**fitted["parameters"], **fitted.get("derived", {})}.items():
         flag = "" if v.get("constraint", "data") == "data" else f"  ({v['constraint']})"
         what = f"  = {v['definition']}" if "definition" in v else ""

@@ -125,6 +125,12 @@ def test_outputs_are_complete_and_round_trip(tiny_run):
                                float(dt.posterior["lambda"].mean()), rtol=1e-9)
     loo = az.loo(dt, var_name="q_0")
     assert np.isfinite(loo.elpd)
+    # the adapted step size, one per chain, constant over the draws, in the diagnostics
+    steps = dt.sample_stats["step_size"].values
+    assert steps.shape == (2, 1000) and np.all(steps > 0)
+    np.testing.assert_array_equal(steps, steps[:, :1])
+    diag = json.loads((out / "diagnostics.json").read_text())
+    np.testing.assert_allclose(diag["step_size_per_chain"], steps[:, 0], rtol=1e-12)
 
 
 @pytest.mark.slow
@@ -146,6 +152,19 @@ def test_verdict_names_each_failed_threshold():
     assert any("ess_bulk" in f for f in bad["failed"])
     assert any("divergent" in f for f in bad["failed"])
     assert verdict(float("nan"), 500.0, 0, 0)["verdict"] == "fail"  # NaN r-hat is no pass
+
+
+def test_step_sizes_far_apart_are_named():
+    from pipeline.calibration.diagnostics import STEP_SPREAD_MAX, step_size_warning
+
+    # the synthetic new sand's chains at 500 warmup iterations (reports/new_sand)
+    text = step_size_warning([0.111, 0.049])
+    assert text is not None and "2.3x apart" in text and "warmup" in text
+    assert step_size_warning([0.041, 0.036]) is None  # the same run at 1000
+    assert step_size_warning([0.1]) is None  # one chain: nothing to compare
+    edge = 0.05 * STEP_SPREAD_MAX
+    assert step_size_warning([edge, 0.05]) is None
+    assert step_size_warning([edge * 1.01, 0.05]) is not None
 
 
 @pytest.mark.slow

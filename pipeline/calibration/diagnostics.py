@@ -12,6 +12,11 @@ from pipeline.io import atomic_write
 
 RHAT_MAX = 1.01
 ESS_MIN = 400
+# chains whose adapted step sizes differ by more than this factor did not agree on the
+# posterior's scale in their warmup: on the synthetic new sand, 0.111 against 0.049 (2.3x)
+# came with 37 divergences at 500 warmup iterations, 0.041 against 0.036 with none at 1000
+# (reports/new_sand/README.md)
+STEP_SPREAD_MAX = 2.0
 
 
 def verdict(rhat_max: float, ess_bulk_min: float, divergences: int, n_failed: int,
@@ -43,6 +48,17 @@ def slowest(ess_bulk: dict[str, float], r_hat: dict[str, float], k: int = 3) -> 
                                             else -1.0))
     return [{"parameter": n, "ess_bulk": float(ess_bulk[n]), "r_hat": float(r_hat[n])}
             for n in order[:k]]
+
+
+def step_size_warning(step_sizes: list[float]) -> str | None:
+    """One line when the chains' adapted step sizes are more than `STEP_SPREAD_MAX` apart
+    (the warmup was too short for them to agree), else None."""
+    steps = [float(s) for s in step_sizes]
+    if len(steps) < 2 or min(steps) <= 0 or max(steps) / min(steps) <= STEP_SPREAD_MAX:
+        return None
+    return (f"the chains' step sizes are {max(steps) / min(steps):.1f}x apart "
+            f"({', '.join(f'{s:.3g}' for s in steps)}): their warmup did not agree on the "
+            "posterior's scale; a longer [sampler] warmup")
 
 
 def slowest_text(rows: list[dict]) -> str:

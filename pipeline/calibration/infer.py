@@ -686,6 +686,9 @@ def run_job(job: Job, progress: bool = True) -> Path:
     samples = to_latent(np.concatenate(ckpt["samples"], axis=1), np)
     extra = {k: np.concatenate([s[k] for s in ckpt["extra"]], axis=1)
              for k in ckpt["extra"][0]}
+    # fixed after the warmup: one value per chain, kept per draw as ArviZ expects
+    step = np.asarray(ckpt["state"].adapt_state.step_size, float).ravel()
+    extra["step_size"] = np.broadcast_to(step[:, None], extra["diverging"].shape).copy()
     from pipeline.calibration.report import write_outputs
 
     write_outputs(prob, samples, extra, partial, sampling_s, k_pp)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import __version__
-from pipeline.calibration.diagnostics import slowest_text, verdict, write_json
+from pipeline.calibration.diagnostics import slowest_text, step_size_warning, verdict, write_json
 from pipeline.io import atomic_write, shown_path
 
 
@@ -88,6 +88,8 @@ def build_datatree(prob, samples: dict, extra: dict, key):
             groups_obs[site] = obs
     stats = {"diverging": extra["diverging"], "energy": extra["energy"],
              "n_steps": extra["num_steps"], "failed_solves": shape(failed)}
+    if "step_size" in extra:  # ArviZ's name for the sampler's (adapted) step size
+        stats["step_size"] = extra["step_size"]
     coords = {f"point_{i}": prob.data[i]["eps_a"] for i in range(len(prob.scenes))}
     dt = az.from_dict({"posterior": posterior, "sample_stats": stats,
                        "log_likelihood": groups_ll, "posterior_predictive": groups_pp,
@@ -131,8 +133,13 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
     diag = verdict(rhat, ess, div, n_failed,
                    by_quantity=(summ["ess_bulk"].to_dict(), summ["r_hat"].to_dict()))
     diag["bfmi_per_chain"] = bfmi
-    if min(bfmi) < 0.3:
-        diag["warnings"] = [f"low BFMI {min(bfmi):.2f} (< 0.3)"]
+    warnings = [f"low BFMI {min(bfmi):.2f} (< 0.3)"] if min(bfmi) < 0.3 else []
+    if "step_size" in dt.sample_stats:  # absent from runs written before it was kept
+        steps = np.asarray(dt.sample_stats["step_size"].values, float).mean(axis=1).tolist()
+        diag["step_size_per_chain"] = steps
+        warnings += [w for w in [step_size_warning(steps)] if w]
+    if warnings:
+        diag["warnings"] = warnings
     diag["sampling_seconds"] = sampling_s
     diag["draws"] = int(dt.posterior.sizes["draw"]) * int(dt.posterior.sizes["chain"])
     fitted = {"parameters": {}, "noise": {}, "fixed": {}, "provenance": {}}
@@ -345,6 +352,7 @@ def render_html(prob, summ, diag, fitted, figs, metrics) -> str:
     fails = "".join(f"<li>{html.escape(f)}</li>" for f in diag["failed"]) or "<li>none</li>"
     slow = (f"<p>Slowest to mix: {html.escape(slowest_text(diag['slowest']))}.</p>"
             if "slowest" in diag else "")
+    slow += "".join(f"<p>Warning: {html.escape(w)}.</p>" for w in diag.get("warnings", []))
     gate = ("" if ok else "<p class='fail'><b>The chains did not pass their diagnostics.</b> "
             "The values below describe where the chains were, not a converged posterior: no "
             "parameter is called constrained, and the numbers are not a calibration to use. "
