@@ -128,7 +128,7 @@ def test_outputs_are_complete_and_round_trip(tiny_run):
     # the adapted step size, one per chain, constant over the draws, in the diagnostics
     steps = dt.sample_stats["step_size"].values
     assert steps.shape == (2, 1000) and np.all(steps > 0)
-    np.testing.assert_array_equal(steps, steps[:, :1])
+    assert np.all(steps == steps[:, :1])
     diag = json.loads((out / "diagnostics.json").read_text())
     np.testing.assert_allclose(diag["step_size_per_chain"], steps[:, 0], rtol=1e-12)
 
