@@ -37,11 +37,7 @@ def probe(path: str) -> tuple[list[dict], list[dict]]:
     t0 = time.perf_counter()
     job = load_job(path)
     prob = infer.build_problem(job)
-    idx = tuple(tuple(i) for _, i in prob.groups)
-    scenes = [s for s, _ in prob.groups]
-    _, value_and_grad = infer._shared_potential(prob.spec, idx)
-    obj = infer.Objective(value_and_grad, infer.latent_keys(prob),
-                          (prob.base, scenes, prob.obs), value_and_grad=True)
+    _, obj = infer.objective(prob)
     starts = infer.prior_draws(prob.spec, obj.keys, int(job.setting("map_starts")), job.seed)
     x, potential, _ = infer.find_map(obj, starts, int(job.setting("map_steps")))
     latent = dict(zip(obj.keys, x, strict=True))

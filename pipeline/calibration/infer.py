@@ -11,6 +11,7 @@ import hashlib
 import pickle
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
@@ -213,6 +214,18 @@ def latent_keys(prob: Problem) -> list[str]:
     from models.likelihood import latent_names
 
     return sorted(latent_names(prob.spec, prob.groups))
+
+
+def objective(prob: Problem) -> tuple[Callable, Objective]:
+    """The problem's differentiable potential (`_shared_potential`) and its `Objective`
+    over the latent vector, the data passed as arguments: what the MAP, the Hessian and
+    the sampler of `run_job` evaluate, and the scripts that look at a job's MAP."""
+    idx = tuple(tuple(i) for _, i in prob.groups)
+    # the data are arguments of the compiled programs, not constants: one per shape
+    scenes = [scene for scene, _ in prob.groups]
+    differentiable, value_and_grad = _shared_potential(prob.spec, idx)
+    return differentiable, Objective(value_and_grad, latent_keys(prob),
+                                     (prob.base, scenes, prob.obs), value_and_grad=True)
 
 
 def prior_draws(spec, keys: list[str], n: int, seed: int) -> np.ndarray:
@@ -595,12 +608,8 @@ def run_job(job: Job, progress: bool = True) -> Path:
     t0 = time.perf_counter()
     key = jax.random.PRNGKey(job.seed)
     k_map, k_mcmc, k_pp = jax.random.split(key, 3)
-    idx = tuple(tuple(i) for _, i in prob.groups)
-    # the data are arguments of the compiled programs, not constants: one per shape
-    scenes = [scene for scene, _ in prob.groups]
-    differentiable, value_and_grad = _shared_potential(prob.spec, idx)
-    obj = Objective(value_and_grad, latent_keys(prob), (prob.base, scenes, prob.obs),
-                    value_and_grad=True)
+    differentiable, obj = objective(prob)
+    _, scenes, _ = obj.args[0]  # the data are arguments of the compiled programs
     map_steps = int(job.setting("map_steps"))
     gen = _potential_gen(differentiable, tuple(obj.keys))
     sampler = sampler_for(gen, job.warmup, job.chains, float(job.setting("target_accept")),

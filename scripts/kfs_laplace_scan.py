@@ -1,0 +1,89 @@
+"""How far the Laplace approximation at a job's MAP holds: the potential along each
+eigen-direction of the MAP's Hessian and at independent draws of the Laplace
+approximation, against the Gaussian's own values. A look at why NUTS takes tiny steps on
+a job (the joint KFS set: step sizes of 0.002 in the whitened coordinates), not part of a
+calibration:
+
+    .venv/bin/python scripts/kfs_laplace_scan.py data/jobs/kfs-joint-hardening_nD/job.toml \
+        --out reports/kfs/laplace_scan_joint_hardening_nD.csv
+
+For a Gaussian posterior the potential rises by t^2/2 at t Laplace widths along any
+direction, and by about d/2 (d latent coordinates) at a draw of the approximation; a
+direction where it rises by far more at small t is narrower than the Hessian says (a
+kink, a cliff, or curvature the finite-difference Hessian does not see), and it sets
+the step size NUTS can take. The MAP is found as `gsh infer` finds it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pipeline.calibration import infer  # noqa: E402
+from pipeline.calibration.job import load_job  # noqa: E402
+from pipeline.io import write_csv  # noqa: E402
+
+STEPS = (-1.0, -0.3, -0.1, -0.03, -0.01, 0.01, 0.03, 0.1, 0.3, 1.0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("job", help="job.toml")
+    ap.add_argument("--out", type=Path, help="CSV: one row per evaluated point")
+    ap.add_argument("--draws", type=int, default=20, help="Laplace draws to evaluate")
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    job = load_job(args.job)
+    prob = infer.build_problem(job)
+    _, obj = infer.objective(prob)
+    starts = infer.prior_draws(prob.spec, obj.keys, int(job.setting("map_starts")), job.seed)
+    x_map, v_map, _ = infer.find_map(obj, starts, int(job.setting("map_steps")))
+    H = obj.hessian(x_map)
+    lam, V = np.linalg.eigh(H)
+    print(f"== {job.name}: MAP potential {v_map:.2f} ({time.perf_counter() - t0:.0f} s); "
+          f"Hessian eigenvalues {', '.join(f'{x:.3g}' for x in lam)}"
+          + (f"; one-sided along {', '.join(obj.edges)}" if obj.edges else ""), flush=True)
+    rows = []
+    for i in range(len(lam)):
+        width = 1.0 / np.sqrt(max(lam[i], 0.25))  # laplace_covariance's floor
+        top = sorted(zip(np.abs(V[:, i]), obj.keys, V[:, i], strict=True), reverse=True)[:3]
+        what = " ".join(f"{c:+.2f} {k}" for _, k, c in top)
+        rises = []
+        for t in STEPS:
+            v, _ = obj(x_map + t * width * V[:, i])
+            rows.append({"job": job.name, "kind": "direction", "index": i,
+                         "eigenvalue": float(lam[i]), "t": t, "rise": float(v - v_map),
+                         "gaussian": t * t / 2 * lam[i] * width ** 2, "direction": what})
+            rises.append(v - v_map)
+        print(f"   direction {i:2d} (eigenvalue {lam[i]:.3g}; {what}): rise at t = "
+              + ", ".join(f"{t:g}: {r:.3g}" for t, r in zip(STEPS, rises, strict=True)),
+              flush=True)
+    cov = infer.laplace_covariance(H)
+    L = np.linalg.cholesky(cov)
+    rng = np.random.default_rng(job.seed)
+    d = len(obj.keys)
+    for k in range(args.draws):
+        w = rng.standard_normal(d)
+        v, _ = obj(x_map + L @ w)
+        rows.append({"job": job.name, "kind": "draw", "index": k, "eigenvalue": np.nan,
+                     "t": float(np.linalg.norm(w)), "rise": float(v - v_map),
+                     "gaussian": float(w @ (L.T @ H @ L) @ w / 2), "direction": ""})
+    draws = [r for r in rows if r["kind"] == "draw"]
+    rise = np.array([r["rise"] for r in draws])
+    print(f"   {args.draws} Laplace draws: rise median {np.median(rise):.3g} "
+          f"(Gaussian {np.median([r['gaussian'] for r in draws]):.3g}, d/2 = {d / 2:g}), "
+          f"max {np.max(rise):.3g}, infinite {int(np.sum(~np.isfinite(rise)))}", flush=True)
+    if args.out:
+        write_csv(pd.DataFrame(rows), args.out)
+
+
+if __name__ == "__main__":
+    main()
