@@ -11,7 +11,10 @@ For a Gaussian posterior the potential rises by t^2/2 at t Laplace widths along 
 direction, and by about d/2 (d latent coordinates) at a draw of the approximation; a
 direction where it rises by far more at small t is narrower than the Hessian says (a
 kink, a cliff, or curvature the finite-difference Hessian does not see), and it sets
-the step size NUTS can take. The MAP is found as `gsh infer` finds it.
+the step size NUTS can take. The MAP is found as `gsh infer` finds it. For each
+direction, the first step where the potential jumps (a rise above 1 and above three
+times the Gaussian's) is explained test by test: the status and failure index of each
+curve on both sides, and the largest change of its stress.
 """
 
 from __future__ import annotations
@@ -27,6 +30,9 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from models.integrate import simulate  # noqa: E402
+from models.likelihood import CHANNELS, OBSERVED, constrain, solver_for, with_values  # noqa: E402
+from models.status import Status  # noqa: E402
 from pipeline.calibration import infer  # noqa: E402
 from pipeline.calibration.job import load_job  # noqa: E402
 from pipeline.io import write_csv  # noqa: E402
@@ -34,11 +40,45 @@ from pipeline.io import write_csv  # noqa: E402
 STEPS = (-1.0, -0.3, -0.1, -0.03, -0.01, 0.01, 0.03, 0.1, 0.3, 1.0)
 
 
+def results(prob, obj, x: np.ndarray) -> dict[str, tuple[str, int, np.ndarray]]:
+    """Per fitted test at the latent point `x`: status name, failure index (the number of
+    points computed), and the stress channel's values."""
+    import jax
+
+    latent = obj.latent(x)
+    p = with_values(prob.base, constrain(prob.spec, {n: latent[f"z_{n}"]
+                                                     for n in prob.spec.free}, prob.base))
+    out = {}
+    for scene, ids in prob.groups:
+        res = jax.vmap(lambda s: simulate(p, s, solver_for(prob.spec, scene)))(scene)  # noqa: B023
+        stress = np.asarray(CHANNELS[OBSERVED[scene.kind][0]].of(res))
+        for j, i in enumerate(ids):
+            out[prob.job.tests[i].name] = (Status(int(res.status[j])).name,
+                                           int(res.fail_index[j]), stress[j])
+    return out
+
+
+def explain(prob, obj, x0: np.ndarray, x1: np.ndarray) -> str:
+    """The tests whose curve changes between two nearby points, most changed first."""
+    a, b = results(prob, obj, x0), results(prob, obj, x1)
+    parts = []
+    for name in a:
+        (sa, ia, qa), (sb, ib, qb) = a[name], b[name]
+        scale = np.nanmax(np.abs(qa)) + 1e-300
+        diff = np.abs(np.where(np.isfinite(qa) & np.isfinite(qb), qa - qb, 0.0))
+        k = int(np.argmax(diff))
+        parts.append((diff[k] / scale, f"{name} {sa}@{ia}->{sb}@{ib} max change "
+                      f"{diff[k] / scale:.2e} of its peak at point {k}"))
+    return "; ".join(t for _, t in sorted(parts, reverse=True)[:3])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("job", help="job.toml")
     ap.add_argument("--out", type=Path, help="CSV: one row per evaluated point")
     ap.add_argument("--draws", type=int, default=20, help="Laplace draws to evaluate")
+    ap.add_argument("--explain", action="store_true",
+                    help="name the tests whose curves change where the potential jumps")
     args = ap.parse_args()
     t0 = time.perf_counter()
     job = load_job(args.job)
@@ -56,15 +96,21 @@ def main() -> None:
         width = 1.0 / np.sqrt(max(lam[i], 0.25))  # laplace_covariance's floor
         top = sorted(zip(np.abs(V[:, i]), obj.keys, V[:, i], strict=True), reverse=True)[:3]
         what = " ".join(f"{c:+.2f} {k}" for _, k, c in top)
-        rises = []
-        for t in STEPS:
+        rises, explained = [], False
+        for t in sorted(STEPS, key=abs):
             v, _ = obj(x_map + t * width * V[:, i])
+            gauss = t * t / 2 * lam[i] * width ** 2
+            if args.explain and not explained and v - v_map > max(1.0, 3 * gauss):
+                print(f"   direction {i:2d}, jump of {v - v_map:.3g} at t = {t:g}: "
+                      + explain(prob, obj, x_map, x_map + t * width * V[:, i]), flush=True)
+                explained = True
             rows.append({"job": job.name, "kind": "direction", "index": i,
                          "eigenvalue": float(lam[i]), "t": t, "rise": float(v - v_map),
-                         "gaussian": t * t / 2 * lam[i] * width ** 2, "direction": what})
-            rises.append(v - v_map)
+                         "gaussian": gauss, "direction": what})
+            rises.append((t, v - v_map))
+        rises.sort()
         print(f"   direction {i:2d} (eigenvalue {lam[i]:.3g}; {what}): rise at t = "
-              + ", ".join(f"{t:g}: {r:.3g}" for t, r in zip(STEPS, rises, strict=True)),
+              + ", ".join(f"{t:g}: {r:.3g}" for t, r in rises),
               flush=True)
     cov = infer.laplace_covariance(H)
     L = np.linalg.cholesky(cov)
