@@ -160,7 +160,7 @@ def test_step_sizes_far_apart_are_named():
     # the synthetic new sand's chains at 500 warmup iterations (reports/new_sand)
     text = step_size_warning([0.111, 0.049])
     assert text is not None and "2.3x apart" in text and "warmup" in text
-    assert step_size_warning([0.041, 0.036]) is None  # the same run at 1000
+    assert step_size_warning([0.041, 0.036]) is None  # its next step (1000, at 0.99)
     assert step_size_warning([0.1]) is None  # one chain: nothing to compare
     edge = 0.05 * STEP_SPREAD_MAX
     assert step_size_warning([edge, 0.05]) is None

@@ -14,8 +14,8 @@ RHAT_MAX = 1.01
 ESS_MIN = 400
 # chains whose adapted step sizes differ by more than this factor did not agree on the
 # posterior's scale in their warmup: on the synthetic new sand, 0.111 against 0.049 (2.3x)
-# came with 37 divergences at 500 warmup iterations, 0.041 against 0.036 with none at 1000
-# (reports/new_sand/README.md)
+# came with 37 divergences at 500 warmup iterations and target_accept 0.95, 0.041 against
+# 0.036 with none at 1000 and 0.99 (reports/new_sand/README.md)
 STEP_SPREAD_MAX = 2.0
 
 
