@@ -91,6 +91,10 @@ def main() -> None:
     print(f"== {job.name}: MAP potential {v_map:.2f} ({time.perf_counter() - t0:.0f} s); "
           f"Hessian eigenvalues {', '.join(f'{x:.3g}' for x in lam)}"
           + (f"; one-sided along {', '.join(obj.edges)}" if obj.edges else ""), flush=True)
+    if args.explain:
+        at_map = results(prob, obj, x_map)
+        print("   at the MAP: " + ", ".join(f"{n} {s}@{k}" for n, (s, k, _) in at_map.items()),
+              flush=True)
     rows = []
     for i in range(len(lam)):
         width = 1.0 / np.sqrt(max(lam[i], 0.25))  # laplace_covariance's floor
