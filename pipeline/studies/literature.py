@@ -97,8 +97,8 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
 # and trees of the maximal depth (255 leapfrog steps) at 150 of 300 warmup iterations
 # (1254 s): about 65 min more on 2 cores; stopped. scripts/kfs_laplace_scan.py found why:
 # the potential jumps by 10.2 where OE7's STIFF hold moves from output point 17 to 23
-# (its unloading reaches the convexity edge early or late), within 0.01 Laplace widths
-# of the MAP along most directions (reports/kfs/README.md)
+# (its unloading reaches the convexity edge early or late), within 0.01-0.3 Laplace
+# widths of the MAP along 12 of 13 directions (reports/kfs/README.md)
 # not longer: kfs-joint-hardening at 300 + 900 and target_accept 0.95 ran 165 leapfrog steps
 # per transition in its warmup (1357 s for the first 225 iterations, beside an SBC run):
 # about 2 h for the job on 2 cores; it runs at the default settings
