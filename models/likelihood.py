@@ -488,14 +488,18 @@ def make_potential(spec: ModelSpec, base: Params, groups, data):
     return potential
 
 
+def simulated(spec: ModelSpec, base: Params, groups, latent: dict[str, jax.Array]) -> list:
+    """Per group: the batched `Result` of its scenes at one latent point."""
+    p = with_values(base, constrain(spec, {n: latent[f"z_{n}"] for n in spec.free}, base))
+    return [jax.vmap(lambda s: simulate(p, s, solver_for(spec, scene)))(scene)  # noqa: B023
+            for scene, _ in groups]
+
+
 def curves(spec: ModelSpec, base: Params, groups, latent: dict[str, jax.Array]):
     """Per group: the observed channels' simulated values (`OBSERVED[kind]` order, zero
     where invalid) and the validity mask, at one latent point."""
-    p = with_values(base, constrain(spec, {n: latent[f"z_{n}"] for n in spec.free}, base))
     out = []
-    for scene, _ in groups:
-        solver = solver_for(spec, scene)
-        res = jax.vmap(lambda s: simulate(p, s, solver))(scene)  # noqa: B023
+    for (scene, _), res in zip(groups, simulated(spec, base, groups, latent), strict=True):
         _, valid, values = held_curves(res, spec.yield_edge == "plastic")
         out.append(({c: jnp.where(valid, values[c], 0.0) for c in OBSERVED[scene.kind]},
                     valid))

@@ -30,8 +30,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from models.integrate import simulate  # noqa: E402
-from models.likelihood import CHANNELS, OBSERVED, constrain, solver_for, with_values  # noqa: E402
+from models.likelihood import CHANNELS, OBSERVED, simulated  # noqa: E402
 from models.status import Status  # noqa: E402
 from pipeline.calibration import infer  # noqa: E402
 from pipeline.calibration.job import load_job  # noqa: E402
@@ -43,14 +42,9 @@ STEPS = (-1.0, -0.3, -0.1, -0.03, -0.01, 0.01, 0.03, 0.1, 0.3, 1.0)
 def results(prob, obj, x: np.ndarray) -> dict[str, tuple[str, int, np.ndarray]]:
     """Per fitted test at the latent point `x`: status name, failure index (the number of
     points computed), and the stress channel's values."""
-    import jax
-
-    latent = obj.latent(x)
-    p = with_values(prob.base, constrain(prob.spec, {n: latent[f"z_{n}"]
-                                                     for n in prob.spec.free}, prob.base))
     out = {}
-    for scene, ids in prob.groups:
-        res = jax.vmap(lambda s: simulate(p, s, solver_for(prob.spec, scene)))(scene)  # noqa: B023
+    for (scene, ids), res in zip(prob.groups, simulated(prob.spec, prob.base, prob.groups,
+                                                        obj.latent(x)), strict=True):
         stress = np.asarray(CHANNELS[OBSERVED[scene.kind][0]].of(res))
         for j, i in enumerate(ids):
             out[prob.job.tests[i].name] = (Status(int(res.status[j])).name,

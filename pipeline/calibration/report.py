@@ -350,9 +350,9 @@ def render_html(prob, summ, diag, fitted, figs, metrics) -> str:
     img = "".join(f"<h3>{html.escape(k)}</h3><img src='data:image/png;base64,{v}' "
                   f"alt='{html.escape(k)}' style='max-width:100%'>" for k, v in figs.items())
     fails = "".join(f"<li>{html.escape(f)}</li>" for f in diag["failed"]) or "<li>none</li>"
-    slow = (f"<p>Slowest to mix: {html.escape(slowest_text(diag['slowest']))}.</p>"
-            if "slowest" in diag else "")
-    slow += "".join(f"<p>Warning: {html.escape(w)}.</p>" for w in diag.get("warnings", []))
+    notes = (f"<p>Slowest to mix: {html.escape(slowest_text(diag['slowest']))}.</p>"
+             if "slowest" in diag else "")
+    notes += "".join(f"<p>Warning: {html.escape(w)}.</p>" for w in diag.get("warnings", []))
     gate = ("" if ok else "<p class='fail'><b>The chains did not pass their diagnostics.</b> "
             "The values below describe where the chains were, not a converged posterior: no "
             "parameter is called constrained, and the numbers are not a calibration to use. "
@@ -373,7 +373,7 @@ Sampling took {diag['sampling_seconds']:.0f} s.</p>
 sampled quantity (the noise scales included). Measured: max r-hat {diag['rhat_max']:.3f},
 min bulk ESS {diag['ess_bulk_min']:.0f}, {diag['divergences']} divergences, BFMI per chain
 {', '.join(f'{b:.2f}' for b in diag['bfmi_per_chain'])}. Failed checks:</p><ul>{fails}</ul>
-{slow}
+{notes}
 {gate}
 <h2>Every sampled quantity (posterior median, sd, 94 % HDI)</h2>
 <table><tr><th>quantity</th><th>median</th><th>sd</th><th>94 % HDI</th><th>unit</th>
