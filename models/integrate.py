@@ -99,6 +99,15 @@ MAX_STRAIN_STEP = 2e-3  # rk4 step in strain: q within ~2e-5 of a tight solution
 # GPa); at 5e-4 the limit lies near 3 kPa (it scales as p'^(2/3)) and the potential is finite
 # along every coordinate there, at 2.7 times the cost of a potential
 MAX_STRAIN_STEP_UNDRAINED = 5e-4
+# oedometric: unloading is stiff (at the joint KFS MAP of hardening_nD sigma_a halves within
+# 8e-4 of strain, the first interval after the turn). At one step per output interval
+# (7-8e-4) RK4 failed its step check there (Status.STIFF) on OE7 and OE11, and the plastic
+# hold froze the rest of the curve at the turn: a jump of 10 in the joint potential within
+# 0.01-0.3 Laplace widths of the MAP (reports/kfs/laplace_scan_joint_hardening_nD.log).
+# The exact curves never come near the yield edge (smallest stiffness eigenvalue 7 MPa).
+# At 2e-4 every oedometer test of KFS is OK there, within 2e-4 of its peak of Kvaerno5 at
+# rtol 1e-9 (1e-4: 3e-5)
+MAX_STRAIN_STEP_OEDOMETRIC = 2e-4
 
 
 def default_solver(scene: Scene) -> SolverConfig:
@@ -112,13 +121,15 @@ def default_solver(scene: Scene) -> SolverConfig:
     - otherwise RK4 in steps of at most `MAX_STRAIN_STEP` strain (errors 1e-7 to 1e-5
       relative in `q`, and its gradient is the exact derivative of the discrete scheme);
       undrained tests in steps of at most `MAX_STRAIN_STEP_UNDRAINED`, for stability where
-      loose specimens pass through low p' (its comment).
+      loose specimens pass through low p' (its comment), oedometric ones of at most
+      `MAX_STRAIN_STEP_OEDOMETRIC`, for their stiff unloading.
     """
     if scene.terms.dynamic:
         return SolverConfig("kvaerno5", rtol=1e-6, atol=1e-9)
     if all(scene.unknown):
         return SolverConfig("tsit5", rtol=1e-5, atol=1e-8)
-    step = MAX_STRAIN_STEP_UNDRAINED if scene.kind == "undrained_triaxial" else MAX_STRAIN_STEP
+    step = {"undrained_triaxial": MAX_STRAIN_STEP_UNDRAINED,
+            "oedometric": MAX_STRAIN_STEP_OEDOMETRIC}.get(scene.kind, MAX_STRAIN_STEP)
     return SolverConfig("rk4", substeps=max(1, math.ceil(scene.strain_step / step)))
 
 

@@ -135,3 +135,32 @@ def test_adaptive_solver_steps_onto_the_turns_of_a_strain_path():
         idx = np.flatnonzero(np.isclose(ea, strain, atol=1e-10))
         assert len(idx) >= 2
         np.testing.assert_allclose(sa[idx], sa[idx[0]], rtol=1e-7)
+
+
+def test_default_solver_follows_the_stiff_oedometer_unloading():
+    """KFS OE7 at the joint MAP of `hardening_nD` (reports/kfs/map_probes_params.csv):
+    sigma_a halves in the first interval after the turn. With one RK4 step per interval
+    the step check failed there (STIFF, and the likelihood's plastic hold froze the rest
+    of the curve: a jump of 10 in the joint potential); the default solver must follow the
+    curve to its end, as an independent adaptive implicit solve does."""
+    from dataclasses import replace
+
+    from models import families
+    from models.integrate import SolverConfig, default_solver
+
+    values = {"B0": 6.156674489e9, "xi": 3.260727436, "lambda": 144.1827447,
+              "alpha1": 75.84523657, "k_c": 4.54004856, "h_c": 8.403703937e8,
+              "c_h": 12.50767005, "n_D": 1.705684783, "lambda1": 25.79252503,
+              "alpha": 0.78, "rho_cp": 1580.2, "rho_lp": 1290.2}
+    p = families.make("hardening_nD", values)
+    terms = replace(models.DEFAULT_TERMS["oedometric"], model="hardening_nD", exponent=True)
+    s = models.make_scene("oedometric", 5.413, 0.83859, eps_path=(0.011513302, 0.0066191046,
+                                                                    0.013007607),
+                          n=31, terms=terms)
+    r = models.simulate(p, s, default_solver(s))
+    ref = models.simulate(p, s, SolverConfig("kvaerno5", rtol=1e-9, atol=1e-12))
+    assert models.Status(int(ref.status)) == models.Status.OK
+    assert models.Status(int(r.status)) == models.Status.OK
+    sa, sref = sigma_a(r), sigma_a(ref)
+    assert sref[16] < 0.6 * sref[15]  # the stiff first unloading interval
+    assert np.max(np.abs(sa - sref)) < 1e-3 * np.max(sref)
