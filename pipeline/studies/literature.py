@@ -89,16 +89,20 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # passes at these settings (83 min alone on 2 cores; 12 divergent transitions in
           # the warmup, none in the draws)
           "kfs-undrained-both-lode_saturation_nD": {"warmup": 600, "samples": 1500,
-                                                    "target_accept": 0.995}}
+                                                    "target_accept": 0.995},
+          # smooth near its MAP once the oedometer unloading is integrated in steps of
+          # 2e-4 (reports/kfs/laplace_scan_joint_hardening_nD.log): the settings that
+          # passed the drained and undrained-both sets, with a longer warmup
+          "kfs-joint-hardening_nD": {"warmup": 500, "samples": 1500, "target_accept": 0.99}}
 # not longer: kfs-undrained-lode_hardening (leads the compression-only set's LOO, failed at
 # 300 + 300) at 600 + 1500 and 0.99 had not finished 150 warmup iterations in 18 min on 2
 # cores (beside another job for 7 of them); stopped
 # not run to the end: kfs-joint-hardening_nD at 300 + 300 and 0.8 had step sizes of 0.002
 # and trees of the maximal depth (255 leapfrog steps) at 150 of 300 warmup iterations
-# (1254 s): about 65 min more on 2 cores; stopped. scripts/kfs_laplace_scan.py found why:
-# the potential jumps by 10.2 where OE7's STIFF hold moves from output point 17 to 23
-# (its unloading reaches the convexity edge early or late), within 0.01-0.3 Laplace
-# widths of the MAP along 12 of 13 directions (reports/kfs/README.md)
+# (1254 s); stopped. scripts/kfs_laplace_scan.py found why: the potential jumped by 10.2
+# within 0.01-0.3 Laplace widths of the MAP along 12 of 13 directions, where OE7's RK4 step
+# check failed (STIFF) in its stiff first unloading interval or not; one step per interval
+# was too long there (models/integrate.py, MAX_STRAIN_STEP_OEDOMETRIC)
 # not longer: kfs-joint-hardening at 300 + 900 and target_accept 0.95 ran 165 leapfrog steps
 # per transition in its warmup (1357 s for the first 225 iterations, beside an SBC run):
 # about 2 h for the job on 2 cores; it runs at the default settings
