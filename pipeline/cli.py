@@ -322,8 +322,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="infer: posterior error and width against wall time over solver "
                     "settings and draw counts (writes inference_cost.csv to --out)")
     bp.add_argument("--out", default=None,
-                    help="forward, stability, accuracy, sbc, peers: folder for the CSV "
-                    "tables and figures")
+                    help="forward, infer, stability, accuracy, sbc, peers: folder for the "
+                    "CSV tables and figures (forward.csv, infer.csv, ...)")
     bp.set_defaults(func=cmd_bench)
     return ap
 

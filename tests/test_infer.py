@@ -418,3 +418,26 @@ def test_a_sampler_compiled_ahead_draws_what_the_ordinary_one_draws():
         assert compiled == (ahead is jnp.float64)
     np.testing.assert_array_equal(draws[0], draws[1])
     np.testing.assert_array_equal(draws[0], draws[2])
+
+
+@pytest.mark.slow
+def test_bench_infer_writes_what_it_prints(tmp_path, capsys):
+    """`gsh bench infer --out`: the printed figures land in infer.csv, each the run's own
+    (ESS from its diagnostics, gradient evaluations from its posterior's sample stats)."""
+    from pipeline.cli import main
+
+    shutil.copy(BUNDLED / "drained_200kpa.csv", tmp_path)
+    (tmp_path / "job.toml").write_text(JOB.format(out=tmp_path / "out"))
+    rc = main(["bench", "infer", "--job", str(tmp_path / "job.toml"), "--quick",
+               "--output", str(tmp_path / "run"), "--out", str(tmp_path / "bench")])
+    printed = capsys.readouterr().out
+    assert rc == 0
+    df = pd.read_csv(tmp_path / "bench" / "infer.csv").set_index("figure")
+    diag = json.loads((tmp_path / "run" / "diagnostics.json").read_text())
+    dt = az.from_netcdf(str(tmp_path / "run" / "posterior.nc"))
+    assert df.loc["ess_bulk_min", "value"] == pytest.approx(diag["ess_bulk_min"], rel=1e-9)
+    assert df.loc["gradient_evaluations", "value"] == int(dt.sample_stats["n_steps"].sum())
+    assert df.loc["pass", "value"] == float(diag["verdict"] == "pass")
+    assert df.loc["wall", "value"] >= df.loc["sampling", "value"] > 0
+    assert f"{df.loc['wall', 'value']:8.1f} s" in printed
+    assert "tiny: 2 x 100 + 100" in df.loc["wall", "note"] and set(df.commit) != {""}

@@ -337,6 +337,19 @@ def run_infer(args) -> int:
           f"{diag['ess_bulk_min'] / wall:.2f} ESS/s over the wall time")
     print(f"  verdict              {diag['verdict']}"
           + (f" ({'; '.join(diag['failed'])})" if diag["failed"] else ""))
+    if args.out:
+        note = f"{job.name}: {job.chains} x {job.warmup} + {job.samples}"
+        rows = [{"figure": "wall", "value": wall, "unit": "s", "note": note},
+                {"figure": "sampling", "value": diag["sampling_seconds"], "unit": "s",
+                 "note": "sampling incl. compilation"},
+                {"figure": "gradient_evaluations", "value": n_grad, "unit": "count",
+                 "note": "in the draws"},
+                {"figure": "ess_bulk_min", "value": diag["ess_bulk_min"], "unit": "count"},
+                {"figure": "ess_per_s", "value": diag["ess_bulk_min"] / wall, "unit": "1/s",
+                 "note": "over the wall time"},
+                {"figure": "pass", "value": float(diag["verdict"] == "pass"), "unit": "bool",
+                 "note": "; ".join(diag["failed"])}]
+        print(f"  wrote {write_figures(rows, args.out, 'infer.csv')}")
     truth_path = job.path.parent / "truth.json"
     if truth_path.is_file():  # synthetic job: is the truth inside the 94 % HDI?
         truth = json.loads(truth_path.read_text())["parameters"]
