@@ -81,7 +81,7 @@ def main() -> None:
     starts = infer.prior_draws(prob.spec, obj.keys, int(job.setting("map_starts")), job.seed)
     x_map, v_map, _ = infer.find_map(obj, starts, int(job.setting("map_steps")))
     H = obj.hessian(x_map)
-    lam, V = np.linalg.eigh(H)
+    lam, V, widths = infer.laplace_directions(H)
     print(f"== {job.name}: MAP potential {v_map:.2f} ({time.perf_counter() - t0:.0f} s); "
           f"Hessian eigenvalues {', '.join(f'{x:.3g}' for x in lam)}"
           + (f"; one-sided along {', '.join(obj.edges)}" if obj.edges else ""), flush=True)
@@ -91,9 +91,8 @@ def main() -> None:
               flush=True)
     rows = []
     for i in range(len(lam)):
-        width = 1.0 / np.sqrt(max(lam[i], 0.25))  # laplace_covariance's floor
-        top = sorted(zip(np.abs(V[:, i]), obj.keys, V[:, i], strict=True), reverse=True)[:3]
-        what = " ".join(f"{c:+.2f} {k}" for _, k, c in top)
+        width = widths[i]
+        what = infer.direction_text(obj.keys, V[:, i])
         rises, explained = [], False
         for t in sorted(STEPS, key=abs):
             v, _ = obj(x_map + t * width * V[:, i])

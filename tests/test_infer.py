@@ -258,6 +258,35 @@ def test_hessian_is_one_sided_at_the_edge_of_a_failing_region():
     assert obj.edges == []
 
 
+def test_laplace_check_names_a_jump_off_the_coordinate_axes():
+    """A Gaussian potential with a jump of 10 at a tenth of a width along a diagonal (as
+    the joint KFS set had, through one oedometer curve): the Hessian's finite differences
+    do not see it, the check at 0.3 widths does; the same Gaussian without the jump, and a
+    wall (a curve that fails), are told apart."""
+    from pipeline.calibration.infer import Objective, laplace_check
+
+    H = np.array([[4.0, 1.0], [1.0, 2.0]])
+    lam, V = np.linalg.eigh(H)
+    d = V[:, 0] / np.sqrt(lam[0])  # one width along the softer direction
+
+    def smooth(z):
+        x = jnp.stack([z["a"], z["b"]])
+        return 0.5 * x @ jnp.asarray(H) @ x
+
+    def stepped(z, height=10.0):
+        x = jnp.stack([z["a"], z["b"]])
+        return smooth(z) + jnp.where(x @ jnp.asarray(d) / (d @ d) > 0.1, height, 0.0)
+
+    assert laplace_check(Objective(smooth, ["a", "b"]), np.zeros(2), H) is None
+    obj = Objective(stepped, ["a", "b"])
+    np.testing.assert_allclose(obj.hessian(np.zeros(2)), H, rtol=1e-6)
+    msg = laplace_check(obj, np.zeros(2), H)
+    assert msg is not None and "along 1 of 2 directions" in msg and "rises by 10" in msg
+    assert "where a Gaussian rises by 0.045" in msg
+    wall = laplace_check(Objective(lambda z: stepped(z, jnp.inf), ["a", "b"]), np.zeros(2), H)
+    assert wall is not None and "is infinite" in wall
+
+
 @pytest.mark.slow
 def test_report_reuses_the_fitted_curves_it_computed_for_the_likelihood(tiny_run):
     """`metrics.csv` is computed from `build_datatree`'s curves of the fitted tests; the

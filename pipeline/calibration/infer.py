@@ -384,17 +384,65 @@ def local_map(obj: Objective, x: np.ndarray, adam_steps: int, newton_steps: int 
     return x, v, H
 
 
-def laplace_covariance(H: np.ndarray | None, floor: float = 0.25) -> np.ndarray | None:
+LAPLACE_FLOOR = 0.25  # no Laplace direction wider than twice the unit prior scale
+
+
+def laplace_directions(H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Hessian's eigenvalues, eigen-directions (columns) and the Laplace widths along
+    them, `1/sqrt(max(eigenvalue, LAPLACE_FLOOR))`."""
+    lam, V = np.linalg.eigh(H)
+    return lam, V, 1.0 / np.sqrt(np.maximum(lam, LAPLACE_FLOOR))
+
+
+def laplace_covariance(H: np.ndarray | None) -> np.ndarray | None:
     """Inverse Hessian of the potential at the mode, the Laplace approximation's covariance.
 
-    Eigenvalues are floored at `floor` (no direction wider than twice the unit prior scale
-    of the sampling coordinates), so a flat, prior-dominated or slightly non-convex
-    direction still gives a usable matrix. None if `H` is missing.
+    Eigenvalues are floored at `LAPLACE_FLOOR`, so a flat, prior-dominated or slightly
+    non-convex direction still gives a usable matrix. None if `H` is missing.
     """
     if H is None:
         return None
-    lam, V = np.linalg.eigh(H)
-    return (V / np.maximum(lam, floor)) @ V.T
+    _, V, width = laplace_directions(H)
+    return (V * width**2) @ V.T
+
+
+def direction_text(keys: list[str], v: np.ndarray, k: int = 3) -> str:
+    """A direction of the latent space by its `k` largest components: '+0.95 z_h_c ...'."""
+    top = sorted(zip(np.abs(v), keys, v, strict=True), reverse=True)[:k]
+    return " ".join(f"{c:+.2f} {n}" for _, n, c in top)
+
+
+LAPLACE_CHECK_WIDTHS = 0.3  # where a Gaussian rises by 0.045: a jump of the potential shows
+
+
+def laplace_check(obj: Objective, x_map: np.ndarray, H: np.ndarray | None,
+                  t: float = LAPLACE_CHECK_WIDTHS) -> str | None:
+    """One line when the potential is not smooth near the MAP, else None: evaluated at
+    `t` Laplace widths on both sides along each eigen-direction of `H`, it should rise by
+    about `t^2/2`; a rise above 1 and three times that is a jump (a curve that fails or
+    changes its status there), which NUTS meets with tiny steps or divergences.
+    `scripts/kfs_laplace_scan.py --explain` names the curves."""
+    if H is None:
+        return None
+    lam, V, width = laplace_directions(H)
+    v_map, _ = obj(x_map)
+    jumps = []  # (rise, direction, side, the Gaussian's rise)
+    for i in range(len(lam)):
+        gauss = t * t / 2 * lam[i] * width[i] ** 2
+        for s in (-t, t):
+            v, _ = obj(x_map + s * width[i] * V[:, i])
+            rise = v - v_map if np.isfinite(v) else np.inf
+            if rise > max(1.0, 3.0 * gauss):
+                jumps.append((rise, i, s, gauss))
+    if not jumps:
+        return None
+    rise, i, s, gauss = max(jumps)
+    what = "is infinite (a curve fails)" if not np.isfinite(rise) else f"rises by {rise:.3g}"
+    return (f"the potential is not smooth near the MAP along {len({j[1] for j in jumps})} "
+            f"of {len(lam)} directions: at {s:+g} Laplace widths along "
+            f"({direction_text(obj.keys, V[:, i])}) it {what} where a Gaussian rises by "
+            f"{gauss:.2g}; NUTS will take small steps there (a curve fails or changes "
+            "its status near the mode: scripts/kfs_laplace_scan.py --explain names it)")
 
 
 def _laplace(ckpt: dict) -> tuple[list[str], np.ndarray, np.ndarray]:
@@ -631,6 +679,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
         if H is not None:  # at the winning mode (the last Hessian may be another start's)
             H = obj.hessian(x_map)
         cov = laplace_covariance(H)
+        rough = laplace_check(obj, x_map, H)
         if progress:
             print(f"[{job.name}] MAP potential {map_pot:.2f}; Laplace covariance "
                   + ("used" if cov is not None else "not usable (identity)"), flush=True)
@@ -638,10 +687,12 @@ def run_job(job: Job, progress: bool = True) -> Path:
                 print(f"[{job.name}] the mode lies at the edge of a region where a curve "
                       f"fails (along {', '.join(obj.edges)}): its Hessian is one-sided there",
                       flush=True)
+            if rough:
+                print(f"[{job.name}] warning: {rough}", flush=True)
         ckpt = {"hash": jhash, "version": CHECKPOINT_VERSION,
                 "init": dict(zip(obj.keys, x_map, strict=True)), "map_potential": map_pot,
                 "laplace_cov": cov, "state": None, "samples": [], "extra": [], "drawn": 0,
-                "elapsed": 0.0}
+                "elapsed": 0.0, "map_warnings": [rough] if rough else []}
         ckpt["start"] = _starting_points(obj, *_laplace(ckpt)[1:], k_map, job.chains)
     # NUTS runs in whitened coordinates w, x = x_map + L w with L L^T the Laplace covariance:
     # the posterior is then near a standard normal, and NumPyro's mass-matrix regularisation
@@ -700,7 +751,8 @@ def run_job(job: Job, progress: bool = True) -> Path:
     extra["step_size"] = np.broadcast_to(step[:, None], extra["diverging"].shape).copy()
     from pipeline.calibration.report import write_outputs
 
-    write_outputs(prob, samples, extra, partial, sampling_s, k_pp)
+    write_outputs(prob, samples, extra, partial, sampling_s, k_pp,
+                  map_warnings=ckpt.get("map_warnings", []))
     ckpt_path.unlink()
     if out.exists():
         shutil.rmtree(out)
