@@ -60,7 +60,11 @@ the yield edge the stages see the vanishing stiffness as `STIFF` before the cont
 determinant changes sign; it is held the same way (as a failed solve it put a `-inf`
 into the bundled job's potential across yield). Before
 that check RK4 went on past its stability limit and returned stresses of 50 GPa with
-status OK. Any other failed solve (and a yield or loose state at the first point) adds
+status OK. The hold presumes that a `STIFF` step is a state near the edge or liquefying;
+a step merely too long for a stiff stretch of an exact curve far from the edge would be
+held too, a numerical event read as a plastic one (the oedometer unloading at one step
+per output interval, `integrate.MAX_STRAIN_STEP_OEDOMETRIC`): the default steps are
+chosen so that the exact curves of the KFS jobs pass. Any other failed solve (and a yield or loose state at the first point) adds
 `-inf` (a divergence for NUTS), its points are masked, and nothing becomes NaN.
 """
 
