@@ -16,7 +16,9 @@ With `--checkpoint runs/JOB.partial/checkpoint.pkl` (one job; a `gsh infer` run 
 or still running) the modes are instead polished (Adam, Newton) from the MAP the run
 started at and from each chain's current position: where chains sit in different modes,
 this names them, with the tests that yield in each and each mode's Laplace mass
-(`-potential - log det(H)/2`, the log of its share of the posterior up to a constant).
+(`-potential - log det(H)/2`, the log of its share of the posterior up to a constant),
+and prints the potential on the straight line from the first mode to each chain's
+position (0 to 1.2 times the distance): the barrier between them.
 """
 
 from __future__ import annotations
@@ -64,9 +66,10 @@ def probe(path: str, checkpoint: Path | None = None) -> tuple[list[dict], list[d
     job = load_job(path)
     prob = infer.build_problem(job)
     _, obj = infer.objective(prob)
-    rows, params = [], []
+    rows, params, modes = [], [], []
     for label, starts in starts_of(prob, obj, checkpoint):
         x, potential, _ = infer.find_map(obj, starts, int(job.setting("map_steps")))
+        modes.append((label, starts[0] if len(starts) == 1 else x, x))
         latent = dict(zip(obj.keys, x, strict=True))
         values = constrain(prob.spec, {n: latent[f"z_{n}"] for n in prob.spec.free},
                            prob.base)
@@ -77,11 +80,7 @@ def probe(path: str, checkpoint: Path | None = None) -> tuple[list[dict], list[d
         print("   " + ", ".join(f"{k} = {float(v):.4g}" for k, v in values.items()))
         params += [{"job": job.name, "start": label, "parameter": k, "value": float(v)}
                    for k, v in values.items()]
-        status = {}
-        for (_, ids), res in zip(prob.groups, simulated(prob.spec, prob.base, prob.groups,
-                                                        latent), strict=True):
-            for j, i in enumerate(ids):
-                status[i] = f"{Status(int(res.status[j])).name}@{int(res.fail_index[j])}"
+        status = statuses(prob, latent)
         rel = []
         for (scene, ids), (sim, valid), obs in zip(prob.groups,
                                                    curves(prob.spec, prob.base, prob.groups,
@@ -100,7 +99,26 @@ def probe(path: str, checkpoint: Path | None = None) -> tuple[list[dict], list[d
                 print(f"   {job.tests[i].name:6s} {scene.kind:20s} {channel:8s} "
                       f"RMSE/peak {rel[-1]:.3f}  valid {v.mean():.2f}  {status[i]}")
         print(f"   median over the fitted tests {np.median(rel):.3f}")
+    for label, start, _ in modes[1:]:  # the barrier between the first mode and each start
+        print(f"   the potential on the line from the first mode to {label}'s start "
+              "(s = 1), and the tests not OK:")
+        for s in np.linspace(0.0, 1.2, 13):
+            x = modes[0][2] + s * (start - modes[0][2])
+            bad = [f"{job.tests[i].name} {st}" for i, st in
+                   statuses(prob, dict(zip(obj.keys, x, strict=True))).items()
+                   if not st.startswith("OK")]
+            print(f"     s {s:.1f}: {obj(x)[0]:.2f} {', '.join(bad)}")
     return rows, params
+
+
+def statuses(prob, latent: dict) -> dict[int, str]:
+    """Per fitted test (index): its status and failure index, e.g. `YIELD@21`."""
+    out = {}
+    for (_, ids), res in zip(prob.groups, simulated(prob.spec, prob.base, prob.groups,
+                                                    latent), strict=True):
+        for j, i in enumerate(ids):
+            out[i] = f"{Status(int(res.status[j])).name}@{int(res.fail_index[j])}"
+    return out
 
 
 def main() -> None:
