@@ -470,3 +470,4 @@ def test_bench_infer_writes_what_it_prints(tmp_path, capsys):
     assert df.loc["wall", "value"] >= df.loc["sampling", "value"] > 0
     assert f"{df.loc['wall', 'value']:8.1f} s" in printed
     assert "tiny: 2 x 100 + 100" in df.loc["wall", "note"] and set(df.commit) != {""}
+    assert df.loc["cache_entries_at_start", "value"] >= 0

@@ -323,6 +323,10 @@ def run_infer(args) -> int:
         job.sampler.update(warmup=min(job.warmup, 100), samples=min(job.samples, 100))
     print(f"gsh bench infer: {job.path} ({len(job.free)} free, {len(job.tests)} curves, "
           f"{job.chains} chains x {job.warmup} warmup + {job.samples} draws)")
+    from pipeline import cache_dir
+
+    cache = cache_dir()  # cold or warm: how many compiled programs were there to load
+    cached = len(list(Path(cache).glob("*"))) if cache and Path(cache).is_dir() else 0
     t0 = time.perf_counter()
     out = run_job(job, progress=False)
     wall = time.perf_counter() - t0
@@ -348,7 +352,10 @@ def run_infer(args) -> int:
                 {"figure": "ess_per_s", "value": diag["ess_bulk_min"] / wall, "unit": "1/s",
                  "note": "over the wall time"},
                 {"figure": "pass", "value": float(diag["verdict"] == "pass"), "unit": "bool",
-                 "note": "; ".join(diag["failed"])}]
+                 "note": "; ".join(diag["failed"])},
+                {"figure": "cache_entries_at_start", "value": cached, "unit": "count",
+                 "note": "JAX persistent compilation cache (0: a cold run)"
+                 if cache else "cache off (GSH_CACHE_DIR empty)"}]
         print(f"  wrote {write_figures(rows, args.out, 'infer.csv')}")
     truth_path = job.path.parent / "truth.json"
     if truth_path.is_file():  # synthetic job: is the truth inside the 94 % HDI?
