@@ -91,8 +91,11 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           "kfs-undrained-both-lode_saturation_nD": {"warmup": 600, "samples": 1500,
                                                     "target_accept": 0.995},
           # smooth near its MAP once the oedometer unloading is integrated in steps of
-          # 2e-4 (reports/kfs/laplace_scan_joint_hardening_nD.log): the settings that
-          # passed the drained and undrained-both sets, with a longer warmup
+          # 2e-4 (reports/kfs/laplace_scan_joint_hardening_nD_step2e-4.log): the settings
+          # that passed the drained and undrained-both sets, with a longer warmup. Stopped
+          # at 375 of 500 warmup iterations (1837 s): one chain in each of two modes, step
+          # sizes 0.124 and 0.0083 (reports/kfs/modes_joint_hardening_nD.log); it cannot
+          # pass r-hat as it stands
           "kfs-joint-hardening_nD": {"warmup": 500, "samples": 1500, "target_accept": 0.99}}
 # not longer: kfs-undrained-lode_hardening (leads the compression-only set's LOO, failed at
 # 300 + 300) at 600 + 1500 and 0.99 had not finished 150 warmup iterations in 18 min on 2
