@@ -64,8 +64,9 @@ status OK. The hold presumes that a `STIFF` step is a state near the edge or liq
 a step merely too long for a stiff stretch of an exact curve far from the edge would be
 held too, a numerical event read as a plastic one (the oedometer unloading at one step
 per output interval, `integrate.MAX_STRAIN_STEP_OEDOMETRIC`): the default steps are
-chosen so that the exact curves of the KFS jobs pass. Any other failed solve (and a yield or loose state at the first point) adds
-`-inf` (a divergence for NUTS), its points are masked, and nothing becomes NaN.
+chosen so that the exact curves of the KFS jobs pass. Any other failed solve (and a
+yield or loose state at the first point) adds `-inf` (a divergence for NUTS), its points
+are masked, and nothing becomes NaN.
 """
 
 from __future__ import annotations
