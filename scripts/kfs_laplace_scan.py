@@ -30,8 +30,6 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from models.likelihood import CHANNELS, OBSERVED, simulated  # noqa: E402
-from models.status import Status  # noqa: E402
 from pipeline.calibration import infer  # noqa: E402
 from pipeline.calibration.job import load_job  # noqa: E402
 from pipeline.io import write_csv  # noqa: E402
@@ -39,22 +37,9 @@ from pipeline.io import write_csv  # noqa: E402
 STEPS = (-1.0, -0.3, -0.1, -0.03, -0.01, 0.01, 0.03, 0.1, 0.3, 1.0)
 
 
-def results(prob, obj, x: np.ndarray) -> dict[str, tuple[str, int, np.ndarray]]:
-    """Per fitted test at the latent point `x`: status name, failure index (the number of
-    points computed), and the stress channel's values."""
-    out = {}
-    for (scene, ids), res in zip(prob.groups, simulated(prob.spec, prob.base, prob.groups,
-                                                        obj.latent(x)), strict=True):
-        stress = np.asarray(CHANNELS[OBSERVED[scene.kind][0]].of(res))
-        for j, i in enumerate(ids):
-            out[prob.job.tests[i].name] = (Status(int(res.status[j])).name,
-                                           int(res.fail_index[j]), stress[j])
-    return out
-
-
 def explain(prob, obj, x0: np.ndarray, x1: np.ndarray) -> str:
     """The tests whose curve changes between two nearby points, most changed first."""
-    a, b = results(prob, obj, x0), results(prob, obj, x1)
+    a, b = infer.test_results(prob, obj.latent(x0)), infer.test_results(prob, obj.latent(x1))
     parts = []
     for name in a:
         (sa, ia, qa), (sb, ib, qb) = a[name], b[name]
@@ -86,7 +71,7 @@ def main() -> None:
           f"Hessian eigenvalues {', '.join(f'{x:.3g}' for x in lam)}"
           + (f"; one-sided along {', '.join(obj.edges)}" if obj.edges else ""), flush=True)
     if args.explain:
-        at_map = results(prob, obj, x_map)
+        at_map = infer.test_results(prob, obj.latent(x_map))
         print("   at the MAP: " + ", ".join(f"{n} {s}@{k}" for n, (s, k, _) in at_map.items()),
               flush=True)
     rows = []

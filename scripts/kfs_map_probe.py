@@ -35,8 +35,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from models.likelihood import CHANNELS, OBSERVED, constrain, curves, simulated  # noqa: E402
-from models.status import Status  # noqa: E402
+from models.likelihood import CHANNELS, OBSERVED, constrain, curves  # noqa: E402
 from pipeline.calibration import infer  # noqa: E402
 from pipeline.calibration.job import load_job  # noqa: E402
 from pipeline.io import write_csv  # noqa: E402
@@ -80,7 +79,7 @@ def probe(path: str, checkpoint: Path | None = None) -> tuple[list[dict], list[d
         print("   " + ", ".join(f"{k} = {float(v):.4g}" for k, v in values.items()))
         params += [{"job": job.name, "start": label, "parameter": k, "value": float(v)}
                    for k, v in values.items()]
-        status = statuses(prob, latent)
+        status = {n: f"{s}@{k}" for n, (s, k, _) in infer.test_results(prob, latent).items()}
         rel = []
         for (scene, ids), (sim, valid), obs in zip(prob.groups,
                                                    curves(prob.spec, prob.base, prob.groups,
@@ -95,30 +94,19 @@ def probe(path: str, checkpoint: Path | None = None) -> tuple[list[dict], list[d
                              "potential": float(potential), "laplace_log_mass": mass,
                              "test": job.tests[i].name, "kind": scene.kind,
                              "channel": channel, "rmse_over_peak": float(rel[-1]),
-                             "valid": float(v.mean()), "status": status[i]})
+                             "valid": float(v.mean()), "status": status[job.tests[i].name]})
                 print(f"   {job.tests[i].name:6s} {scene.kind:20s} {channel:8s} "
-                      f"RMSE/peak {rel[-1]:.3f}  valid {v.mean():.2f}  {status[i]}")
+                      f"RMSE/peak {rel[-1]:.3f}  valid {v.mean():.2f}  {status[job.tests[i].name]}")
         print(f"   median over the fitted tests {np.median(rel):.3f}")
     for label, start, _ in modes[1:]:  # the barrier between the first mode and each start
         print(f"   the potential on the line from the first mode to {label}'s start "
               "(s = 1), and the tests not OK:")
         for s in np.linspace(0.0, 1.2, 13):
             x = modes[0][2] + s * (start - modes[0][2])
-            bad = [f"{job.tests[i].name} {st}" for i, st in
-                   statuses(prob, dict(zip(obj.keys, x, strict=True))).items()
-                   if not st.startswith("OK")]
+            bad = [f"{name} {s}@{k}" for name, (s, k, _) in
+                   infer.test_results(prob, obj.latent(x)).items() if s != "OK"]
             print(f"     s {s:.1f}: {obj(x)[0]:.2f} {', '.join(bad)}")
     return rows, params
-
-
-def statuses(prob, latent: dict) -> dict[int, str]:
-    """Per fitted test (index): its status and failure index, e.g. `YIELD@21`."""
-    out = {}
-    for (_, ids), res in zip(prob.groups, simulated(prob.spec, prob.base, prob.groups,
-                                                    latent), strict=True):
-        for j, i in enumerate(ids):
-            out[i] = f"{Status(int(res.status[j])).name}@{int(res.fail_index[j])}"
-    return out
 
 
 def main() -> None:

@@ -292,6 +292,22 @@ def _simulate_many(base, values: dict, scene, solver):
 _SIMULATE_MANY = None
 
 
+def test_results(prob: Problem, latent: dict) -> dict[str, tuple[str, int, np.ndarray]]:
+    """Per fitted test at one latent point: its status name, failure index (the number
+    of points computed) and its stress channel's values (as solved, not held)."""
+    from models.likelihood import CHANNELS, OBSERVED, simulated
+    from models.status import Status
+
+    out = {}
+    for (scene, ids), res in zip(prob.groups, simulated(prob.spec, prob.base, prob.groups,
+                                                        latent), strict=True):
+        stress = np.asarray(CHANNELS[OBSERVED[scene.kind][0]].of(res))
+        for j, i in enumerate(ids):
+            out[prob.job.tests[i].name] = (Status(int(res.status[j])).name,
+                                           int(res.fail_index[j]), stress[j])
+    return out
+
+
 def failure_table(prob: Problem, latents: np.ndarray):
     """Per test: the share of the latent points (rows, `latent_keys` order) at which its
     solve fails, the commonest failure status and the median axial strain of failure."""
