@@ -334,7 +334,7 @@ def test_a_function_traced_once_is_replayed_per_shape_inside_transformations():
     level, under `jit`, `vmap` and `grad` alike; a second shape gets its own program."""
     import jax
 
-    from pipeline.calibration.infer import TracedOnce
+    from pipeline.calibration.programs import TracedOnce
 
     calls = []
 

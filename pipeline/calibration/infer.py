@@ -538,52 +538,25 @@ def parallel_chains(prob: Problem) -> bool:
     return all(solver_for(prob.spec, scene).name == "rk4" for scene, _ in prob.groups)
 
 
-class TracedOnce:
-    """`fun` traced once per shape of its arguments, then replayed from its program.
-
-    JAX keeps a jitted function's traced program for calls at the top level, but traces
-    it again inside another transformation's trace (the sampler's `pmap`): the bundled
-    job's value and gradient took 5.7 s to trace, twice per run, in a run of 48 s whose
-    compiled programs were all in the persistent cache. Replaying the traced program
-    (its equations bound again, no Python and no differentiation) took 1.5 s."""
-
-    def __init__(self, fun):
-        self.fun = fun
-        self._programs: dict = {}
-
-    def __call__(self, *args):
-        import jax
-        from jax.extend.core import jaxpr_as_fun
-
-        leaves, tree = jax.tree.flatten(args)
-        avals = [jax.typeof(x) for x in leaves]  # arrays, tracers and Python numbers alike
-        shapes = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type) for a in avals]
-        key = (tree, tuple((s.shape, s.dtype, s.weak_type) for s in shapes))
-        if key not in self._programs:
-            program, out = jax.make_jaxpr(self.fun, return_shape=True)(
-                *jax.tree.unflatten(tree, shapes))
-            self._programs[key] = (jaxpr_as_fun(program), jax.tree.structure(out))
-        program, out_tree = self._programs[key]
-        return jax.tree.unflatten(out_tree, program(*leaves))
-
-
 @lru_cache(maxsize=8)
 def _shared_potential(spec, idx: tuple[tuple[int, ...], ...]):
     """The problem's potential as a function of `(latent, (base, scenes, obs))`, and its
     compiled value and gradient, one pair per problem structure.
 
     The potential differentiates through its value and gradient (`custom_vjp`), traced
-    once (`TracedOnce`) for the MAP and the sampler together. The data are arguments: a
-    second data set of the same shape reuses the MAP's compiled program too."""
+    once (`TracedOnce`) for the MAP and the sampler together, and stored for later
+    processes. The data are arguments: a second data set of the same shape reuses the
+    MAP's compiled program too."""
     import jax
 
     from models.likelihood import make_potential
+    from pipeline.calibration.programs import TracedOnce
 
     def potential(latent, data):
         base, scenes, obs = data
         return make_potential(spec, base, list(zip(scenes, idx, strict=True)), obs)(latent)
 
-    traced = TracedOnce(jax.value_and_grad(potential))
+    traced = TracedOnce(jax.value_and_grad(potential), name=f"potential {spec!r} {idx!r}")
     return differentiable_from(traced), jax.jit(traced)
 
 

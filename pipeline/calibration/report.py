@@ -54,8 +54,12 @@ def build_datatree(prob, samples: dict, extra: dict, key):
         return curves(spec, base, [(s, idx) for s, (_, idx) in zip(scenes, prob.groups,
                                                                     strict=True)], latent)
 
-    sims = jax.jit(jax.vmap(per_draw, in_axes=(0, None, None)))(
-        flat, prob.base, [scene for scene, _ in prob.groups])
+    from pipeline.calibration.programs import TracedOnce
+
+    idx = tuple(tuple(i) for _, i in prob.groups)  # traced once, stored for later runs
+    every_draw = TracedOnce(jax.vmap(per_draw, in_axes=(0, None, None)),
+                            name=f"curves {spec!r} {idx!r}")
+    sims = jax.jit(every_draw)(flat, prob.base, [scene for scene, _ in prob.groups])
     canon = jax.vmap(lambda z: constrain(spec, z, prob.base))(
         {n: flat[f"z_{n}"] for n in spec.free})
     shape = lambda v: np.asarray(v).reshape((C, D, *np.asarray(v).shape[1:]))  # noqa: E731
