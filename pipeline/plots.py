@@ -13,7 +13,7 @@ from pipeline.io import atomic_write
 
 def plot_curves(curves: dict[str, pd.DataFrame], path: str | Path) -> None:
     """Two panels, `q(eps_a)` and `eps_v(eps_a)`, one line per curve; PNG written atomically."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     for label, df in curves.items():
         a1.plot(100 * df.eps_a, df.q_kpa, label=label)
@@ -26,7 +26,8 @@ def plot_curves(curves: dict[str, pd.DataFrame], path: str | Path) -> None:
     _save(fig, path)
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib's pyplot on the file-only Agg backend."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -48,7 +49,7 @@ def plot_work_precision(df: pd.DataFrame, path: str | Path, model_target: float)
     bottom row the error against the full model (`err_norm`, judged against the model
     target 10); each target drawn where it is judged, the Pareto front circled, the
     scene's default starred."""
-    plt = _pyplot()
+    plt = pyplot()
     scenes = list(dict.fromkeys(df.scene))
     fig, axes = plt.subplots(2, len(scenes), figsize=(4.2 * len(scenes), 7.5),
                              constrained_layout=True, squeeze=False)
@@ -79,7 +80,7 @@ def _loglog_lines(df: pd.DataFrame, by: list[str], x: str, y: str, path: str | P
                   title: str, xlabel: str, ylabel: str, xscale: float = 1.0,
                   target: bool = False) -> None:
     """One log-log line per group of `by`, sorted in `x`; a dashed line at 1 if `target`."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 4), constrained_layout=True)
     for key, h in df.groupby(by, sort=False):
         h = h.sort_values(x)
@@ -109,7 +110,7 @@ def plot_validity(df: pd.DataFrame, path: str | Path) -> None:
 
 def plot_inference_cost(df: pd.DataFrame, path: str | Path) -> None:
     """Posterior-mean error and 94 % HDI width (relative to the truth) against wall time."""
-    plt = _pyplot()
+    plt = pyplot()
     params = list(dict.fromkeys(df.param))
     fig, axes = plt.subplots(2, len(params), figsize=(3.2 * len(params), 5.5),
                              constrained_layout=True, squeeze=False)
@@ -131,7 +132,7 @@ def plot_inference_cost(df: pd.DataFrame, path: str | Path) -> None:
 def plot_peers(df: pd.DataFrame, path: str | Path) -> None:
     """Per parameter: the 94 % interval and mean of each tool against the noise level, the
     truth as a line; a last panel with wall time (inference and process overhead)."""
-    plt = _pyplot()
+    plt = pyplot()
     params = list(dict.fromkeys(df.param))
     tools = list(dict.fromkeys(df.tool))
     levels = sorted(df.noise_q_kpa.unique())
@@ -250,7 +251,7 @@ def plot_predictions(preds: list[dict], fitted: set[str], which: int, title: str
     preds = [p for p in preds if len(VIEWS[p["kind"]]) > which]
     if not preds:
         return False
-    plt = _pyplot()
+    plt = pyplot()
     cols = min(5, len(preds))
     rows = -(-len(preds) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.8 * rows), squeeze=False,
@@ -281,7 +282,7 @@ def plot_stability(df: pd.DataFrame, path: str | Path) -> None:
     """`gsh bench stability` at a glance: per case the share of output points that are valid
     (the bar), coloured by the status the run reports, the strain where it stops, the run
     time, and whether the status is the expected one."""
-    plt = _pyplot()
+    plt = pyplot()
     df = df.iloc[::-1].reset_index(drop=True)
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 0.38 * len(df) + 1.4), sharey=True,
                                  gridspec_kw={"width_ratios": [3, 2]}, constrained_layout=True)

@@ -660,6 +660,9 @@ def run_job(job: Job, progress: bool = True) -> Path:
             print(f"[{job.name}] MAP: prior screening, {map_steps} Adam steps and Newton from "
                   "the best starts", flush=True)
         starts = prior_draws(prob.spec, obj.keys, int(job.setting("map_starts")), job.seed)
+        from pipeline.calibration.report import preload
+
+        preload()
         x_map, map_pot, H = find_map(obj, starts, map_steps)
         if not np.isfinite(map_pot):
             shutil.rmtree(partial)  # nothing to resume: no half-written folder is left

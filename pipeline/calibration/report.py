@@ -17,6 +17,25 @@ from pipeline.calibration.diagnostics import slowest_text, step_size_warning, ve
 from pipeline.io import atomic_write, shown_path
 
 
+def preload() -> None:
+    """Import ArviZ and pyplot in a background thread: 3-4 s of the bundled job's warm run
+    of 35 s went to these imports after the sampling; started before the MAP, which keeps
+    one of two cores busy, they are done when the report needs them."""
+    import threading
+
+    def load() -> None:
+        try:
+            import arviz  # noqa: F401
+
+            from pipeline.plots import pyplot
+
+            pyplot()
+        except Exception:  # the report imports them again, and says what failed there
+            pass
+
+    threading.Thread(target=load, daemon=True).start()
+
+
 def _flat(x: np.ndarray) -> np.ndarray:
     return x.reshape((-1, *x.shape[2:]))
 
@@ -234,13 +253,10 @@ def pair_figure(dt, names: list[str]):
 
 def figures(prob, dt) -> dict[str, str]:
     """Trace, pair and posterior predictive figures as base64 PNGs."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from models.likelihood import noise_names
+    from pipeline.plots import pyplot
 
+    plt = pyplot()
     names = [*prob.spec.free, *noise_names(prob.groups)]
     out = {}
     fig, axes = plt.subplots(len(names), 2, figsize=(10, 1.8 * len(names)), squeeze=False,

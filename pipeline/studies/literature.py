@@ -239,9 +239,9 @@ def _pair_figure(run_dir: Path, names: list[str], path: Path) -> None:
     import arviz as az
 
     from pipeline.calibration.report import pair_figure
-    from pipeline.plots import _pyplot, _save
+    from pipeline.plots import _save, pyplot
 
-    _pyplot()
+    pyplot()
     _save(pair_figure(az.from_netcdf(str(run_dir / "posterior.nc")), names), path)
 
 
