@@ -699,6 +699,9 @@ def run_job(job: Job, progress: bool = True) -> Path:
         ckpt.update(state=jax.device_get(state), warmed=0, warmup_div=[])
     else:  # resumed: the kernel is set up by tracing its initialisation
         sampler.prepare(ckpt["start"]["w"], k_mcmc, args)
+    from pipeline.calibration.report import compile_curves, write_outputs
+
+    compile_curves(prob, list(names), job.chains * job.samples)  # while the sampler's compiles
     if progress and ckpt["warmed"] < job.warmup:
         print(f"[{job.name}] NUTS warmup: {job.chains} chains x {job.warmup} "
               f"({'one per core' if sampler.parallel else 'vectorised'})", flush=True)
@@ -741,8 +744,6 @@ def run_job(job: Job, progress: bool = True) -> Path:
     # fixed after the warmup: one value per chain, kept per draw as ArviZ expects
     step = np.asarray(ckpt["state"].adapt_state.step_size, float).ravel()
     extra["step_size"] = np.broadcast_to(step[:, None], extra["diverging"].shape).copy()
-    from pipeline.calibration.report import write_outputs
-
     write_outputs(prob, samples, extra, partial, sampling_s, k_pp,
                   map_warnings=ckpt.get("map_warnings", []))
     ckpt_path.unlink()

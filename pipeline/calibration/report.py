@@ -8,6 +8,7 @@ import hashlib
 import html
 import io
 import json
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,42 @@ def _flat(x: np.ndarray) -> np.ndarray:
     return x.reshape((-1, *x.shape[2:]))
 
 
+@lru_cache(maxsize=8)
+def _curves_program(spec, idx: tuple[tuple[int, ...], ...]):
+    """The fitted tests' curves for a batch of draws, `(latent, base, scenes) -> per
+    group (means, valid)`, compiled; one per problem structure, its traced program stored
+    for later runs (`TracedOnce`). The data are arguments: one program per shape."""
+    import jax
+
+    from models.likelihood import curves
+    from pipeline.calibration.programs import TracedOnce
+
+    def per_draw(latent, base, scenes):
+        return curves(spec, base, list(zip(scenes, idx, strict=True)), latent)
+
+    return jax.jit(TracedOnce(jax.vmap(per_draw, in_axes=(0, None, None)),
+                              name=f"curves {spec!r} {idx!r}"))
+
+
+def _curves_call(prob, latent: dict):
+    """`_curves_program`'s program for the problem `prob` and its arguments."""
+    program = _curves_program(prob.spec, tuple(tuple(i) for _, i in prob.groups))
+    return program, (latent, prob.base, [scene for scene, _ in prob.groups])
+
+
+def compile_curves(prob, names: list[str], draws: int) -> None:
+    """Trace and compile the program of the posterior curves for `draws` draws of the
+    latent coordinates `names` now, before they exist: `run_job` calls it while the
+    sampler's program still compiles in the background, which on the bundled job with an
+    empty cache left one core idle for 15 s; the report's 10 s of compiling it then
+    overlap that wait."""
+    import jax
+
+    latent = {k: jax.ShapeDtypeStruct((draws,), np.float64) for k in names}
+    program, args = _curves_call(prob, latent)
+    program.lower(*args).compile()
+
+
 def build_datatree(prob, samples: dict, extra: dict, key):
     """ArviZ DataTree with posterior, sample_stats, log_likelihood, observed and predictive,
     and the fitted tests' curves of every draw (by test name: the mean per channel and the
@@ -57,7 +94,6 @@ def build_datatree(prob, samples: dict, extra: dict, key):
         CHANNELS,
         OBSERVED,
         constrain,
-        curves,
         model_values,
         noise_levels,
         noise_names,
@@ -69,16 +105,8 @@ def build_datatree(prob, samples: dict, extra: dict, key):
     flat = {k: jnp.asarray(_flat(v)) for k, v in samples.items()}
     vals = model_values(flat)
 
-    def per_draw(latent, base, scenes):  # the data as arguments: one program per shape
-        return curves(spec, base, [(s, idx) for s, (_, idx) in zip(scenes, prob.groups,
-                                                                    strict=True)], latent)
-
-    from pipeline.calibration.programs import TracedOnce
-
-    idx = tuple(tuple(i) for _, i in prob.groups)  # traced once, stored for later runs
-    every_draw = TracedOnce(jax.vmap(per_draw, in_axes=(0, None, None)),
-                            name=f"curves {spec!r} {idx!r}")
-    sims = jax.jit(every_draw)(flat, prob.base, [scene for scene, _ in prob.groups])
+    program, args = _curves_call(prob, flat)
+    sims = program(*args)
     canon = jax.vmap(lambda z: constrain(spec, z, prob.base))(
         {n: flat[f"z_{n}"] for n in spec.free})
     shape = lambda v: np.asarray(v).reshape((C, D, *np.asarray(v).shape[1:]))  # noqa: E731
