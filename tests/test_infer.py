@@ -471,3 +471,4 @@ def test_bench_infer_writes_what_it_prints(tmp_path, capsys):
     assert f"{df.loc['wall', 'value']:8.1f} s" in printed
     assert "tiny: 2 x 100 + 100" in df.loc["wall", "note"] and set(df.commit) != {""}
     assert df.loc["cache_entries_at_start", "value"] >= 0
+    assert f"{int(df.loc['stored_programs_at_start', 'value'])} traced programs" in printed

@@ -326,17 +326,20 @@ def run_infer(args) -> int:
     from pipeline import cache_dir
 
     cache = cache_dir()  # cold or warm: how many compiled programs were there to load
-    cached = len(list(Path(cache).glob("*"))) if cache and Path(cache).is_dir() else 0
+    cached = len(list(Path(cache).glob("*-cache"))) if cache and Path(cache).is_dir() else 0
+    stored = len(list(Path(cache, "exported").glob("*.jaxexport"))) if cache else 0
     t0 = time.perf_counter()
     out = run_job(job, progress=False)
     wall = time.perf_counter() - t0
     diag = json.loads((out / "diagnostics.json").read_text())
     dt = az.from_netcdf(str(out / "posterior.nc"))
     n_grad = int(dt.sample_stats["n_steps"].values.sum())
-    print(f"  wall time            {wall:8.1f} s (sampling incl. compilation "
+    print(f"  wall time            {wall:8.1f} s (MAP and NUTS with their compilation "
           f"{diag['sampling_seconds']:.1f} s; issue 15: <= 60 s with an empty "
           "compilation cache, <= 30 s warm)")
     print(f"  gradient evaluations {n_grad:8d} in the draws (warmup not counted)")
+    print(f"  cache at the start   {cached:8d} compiled, {stored} traced programs"
+          + ("" if cache else " (cache off)"))
     print(f"  min bulk ESS         {diag['ess_bulk_min']:8.0f}  -> "
           f"{diag['ess_bulk_min'] / wall:.2f} ESS/s over the wall time")
     print(f"  verdict              {diag['verdict']}"
@@ -345,7 +348,7 @@ def run_infer(args) -> int:
         note = f"{job.name}: {job.chains} x {job.warmup} + {job.samples}"
         rows = [{"figure": "wall", "value": wall, "unit": "s", "note": note},
                 {"figure": "sampling", "value": diag["sampling_seconds"], "unit": "s",
-                 "note": "sampling incl. compilation"},
+                 "note": "MAP and NUTS with their compilation (diagnostics.json sampling_seconds)"},
                 {"figure": "gradient_evaluations", "value": n_grad, "unit": "count",
                  "note": "in the draws"},
                 {"figure": "ess_bulk_min", "value": diag["ess_bulk_min"], "unit": "count"},
@@ -355,7 +358,9 @@ def run_infer(args) -> int:
                  "note": "; ".join(diag["failed"])},
                 {"figure": "cache_entries_at_start", "value": cached, "unit": "count",
                  "note": "JAX persistent compilation cache (0: a cold run)"
-                 if cache else "cache off (GSH_CACHE_DIR empty)"}]
+                 if cache else "cache off (GSH_CACHE_DIR empty)"},
+                {"figure": "stored_programs_at_start", "value": stored, "unit": "count",
+                 "note": "traced programs in the cache's exported/ (0: traced afresh)"}]
         print(f"  wrote {write_figures(rows, args.out, 'infer.csv')}")
     truth_path = job.path.parent / "truth.json"
     if truth_path.is_file():  # synthetic job: is the truth inside the 94 % HDI?
