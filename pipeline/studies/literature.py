@@ -313,10 +313,11 @@ def kfold_by_test(job, names: list[str], root: Path, quick: bool = False) -> dic
             sampler.update(warmup=min(job.warmup, 100), samples=min(job.samples, 100))
         fold = replace(job, tests=[t for t in job.tests if t is not test], holdout=[test],
                        output=Path(root) / f"fold-{name}", sampler=sampler)
-        print(f"  {job.name}: K-fold refit without {name}", flush=True)
+        done = (fold.output / "posterior.nc").is_file()
+        print(f"  {job.name}: K-fold {'fold' if done else 'refit'} without {name}"
+              + (" (done before, reused)" if done else ""), flush=True)
         try:
-            run_dir = fold.output if (fold.output / "posterior.nc").is_file() \
-                else run_job(fold, progress=False)
+            run_dir = fold.output if done else run_job(fold, progress=False)
         except UserError as exc:
             print(f"  {job.name}: K-fold refit without {name} failed: {exc}", flush=True)
             out[name] = float("nan")
