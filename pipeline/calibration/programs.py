@@ -91,11 +91,13 @@ class TracedOnce:
         shapes = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type) for a in avals]
         key = (tree, tuple((s.shape, s.dtype, s.weak_type) for s in shapes))
         if key not in self._programs:
-            # a program just traced and stored is called as stored, as in later processes:
-            # the compiled program is then one, and the compilation cache serves those
-            self._programs[key] = (self._load(key, shapes)
-                                   or (self._trace(key, shapes) and self._load(key, shapes))
-                                   or self._trace(key, shapes))
+            entry = self._load(key, shapes)
+            if entry is None:
+                # traced (and stored where it can be), then called as stored, as in later
+                # processes: the compiled program is then one, which the cache serves
+                traced = self._trace(key, shapes)
+                entry = self._load(key, shapes) or traced
+            self._programs[key] = entry
         program, out_tree = self._programs[key]
         return jax.tree.unflatten(out_tree, program(*leaves))
 
