@@ -155,6 +155,9 @@ JOB: dict[str, tuple[Key, ...]] = {
         Key("stuck_divergent", "number", 0.5, "share of divergent transitions in the second "
             "half of the warmup above which the run stops as stuck, naming the tests that "
             "fail near the chains (1 never stops)"),
+        Key("divergence_replays", "integer", 1000, "gradients spent after the draws, where "
+            "some transition diverged, replaying divergent draws to name the test where "
+            "the sampler diverges (`pipeline/calibration/divergences.py`; 0: none)"),
     ),
     "solver": (
         Key("name", "string", None, "override each scene's default solver",

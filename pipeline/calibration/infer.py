@@ -308,29 +308,70 @@ def test_results(prob: Problem, latent: dict) -> dict[str, tuple[str, int, np.nd
     return out
 
 
+def fit_by_test(prob: Problem, latents: np.ndarray) -> dict[str, np.ndarray]:
+    """Per fitted test at each latent point (rows, `latent_keys` order), arrays of shape
+    (point, test): `loglik`, the test's log-likelihood summed over its usable points
+    (`-inf` where the likelihood cannot use its curve); `ok`, whether it can (a yield held
+    as plastic counts where the job holds yields); `status`, its solve's `Status`; and
+    `fail_eps_a`, the axial strain where the solve stopped.
+
+    The curves come from `simulate_draws` (the finest strain step of the test's kind), so
+    the sum over tests is the likelihood's to within that step's error, not to rounding."""
+    import jax
+    import jax.numpy as jnp
+
+    from models.likelihood import (
+        CHANNELS,
+        OBSERVED,
+        constrain,
+        held_curves,
+        model_values,
+        noise_levels,
+        pointwise_loglik,
+    )
+
+    spec, keys = prob.spec, latent_keys(prob)
+    col = {k: jnp.asarray(latents[:, i]) for i, k in enumerate(keys)}
+    vals = jax.vmap(lambda zz: constrain(spec, zz, prob.base))(
+        {k[2:]: v for k, v in col.items() if k.startswith("z_")})
+    sigma = model_values({k: v for k, v in col.items() if k.startswith("log_sigma")})
+    shape = (len(latents), len(prob.scenes))
+    out = {"loglik": np.zeros(shape), "ok": np.zeros(shape, bool),
+           "status": np.zeros(shape, int), "fail_eps_a": np.zeros(shape)}
+    for i, (t, scene) in enumerate(zip(prob.job.tests, prob.scenes, strict=True)):
+        res = simulate_draws(prob, scene, vals)
+        ok, valid, values = held_curves(res, spec.yield_edge == "plastic")
+        level = noise_levels(spec, t.kind, prob.data[i])
+        for c in OBSERVED[t.kind]:
+            ch = CHANNELS[c]
+            sig = np.asarray(sigma[ch.sigma])[:, None] * float(level[c])
+            mean = np.where(valid, np.asarray(values[c]), 0.0)
+            ll = np.asarray(pointwise_loglik(spec, mean, sig, prob.data[i][ch.column]))
+            out["loglik"][:, i] += np.where(valid, ll, 0.0).sum(axis=1)
+        out["ok"][:, i] = np.asarray(ok)
+        out["loglik"][~out["ok"][:, i], i] = -np.inf
+        out["status"][:, i] = np.asarray(res.status)
+        out["fail_eps_a"][:, i] = np.asarray(res.fail_eps_a)
+    return out
+
+
 def failure_table(prob: Problem, latents: np.ndarray):
     """Per test: the share of the latent points (rows, `latent_keys` order) at which its
     solve fails, the commonest failure status and the median axial strain of failure."""
-    import jax
-    import jax.numpy as jnp
     import pandas as pd
 
-    from models.likelihood import constrain
     from models.status import Status
 
-    keys = latent_keys(prob)
-    z = {k[2:]: jnp.asarray(latents[:, i]) for i, k in enumerate(keys) if k.startswith("z_")}
-    vals = jax.vmap(lambda zz: constrain(prob.spec, zz, prob.base))(z)
+    fit = fit_by_test(prob, latents)
     rows = []
-    for t, scene in zip(prob.job.tests, prob.scenes, strict=True):
-        res = simulate_draws(prob, scene, vals)
-        st = np.asarray(res.status)
+    for i, t in enumerate(prob.job.tests):
+        st, eps = fit["status"][:, i], fit["fail_eps_a"][:, i]
         bad = st != Status.OK
         common = np.bincount(st[bad]).argmax() if bad.any() else 0
         rows.append({"test": t.name, "failed_share": float(bad.mean()),
                      "status": Status(int(common)).name.lower(),
-                     "median_fail_eps_a": float(np.median(np.abs(np.asarray(
-                         res.fail_eps_a)[bad]))) if bad.any() else float("nan")})
+                     "median_fail_eps_a": float(np.median(np.abs(eps[bad])))
+                     if bad.any() else float("nan")})
     return pd.DataFrame(rows)
 
 
@@ -591,6 +632,35 @@ def _potential_gen(potential, names: tuple[str, ...]):
     return gen
 
 
+def locate_divergences(prob: Problem, obj: Objective, ckpt: dict, extra: dict, budget: int,
+                       seed: int) -> dict | None:
+    """`divergences.locate` for a run's draws (its checkpoint `ckpt`, sample stats
+    `extra`): replays in the sampler's whitened coordinates with its adapted step sizes
+    and mass matrices, the tests' fit from `fit_by_test`."""
+    from pipeline.calibration.divergences import locate
+
+    _, x_map, L = _laplace(ckpt)
+    w = np.concatenate(ckpt["samples"], axis=1)
+    chains, dim = w.shape[0], w.shape[-1]
+    adapt = ckpt["state"].adapt_state
+    inv_mass = adapt.inverse_mass_matrix
+    if isinstance(inv_mass, dict):  # NumPyro's layout for positions given as a dict
+        inv_mass = next(iter(inv_mass.values()))
+    inv_mass = np.asarray(inv_mass, float).reshape(chains, dim, dim)
+
+    def potential(wi: np.ndarray) -> tuple[float, np.ndarray]:
+        v, g = obj(x_map + L @ wi)
+        return v, L.T @ g
+
+    def to_latent(rows: np.ndarray) -> np.ndarray:
+        return x_map + rows @ L.T
+
+    return locate(potential, lambda rows: fit_by_test(prob, to_latent(rows)),
+                  [t.name for t in prob.job.tests], w, extra["diverging"],
+                  extra["num_steps"], np.asarray(adapt.step_size, float).ravel(), inv_mass,
+                  budget, seed, coordinates=(obj.keys, to_latent))
+
+
 def _checkpoint(ckpt: dict, path: Path, state, t0: float) -> float:
     """Store the sampler's state and the time spent; returns the new start time."""
     import jax
@@ -738,14 +808,24 @@ def run_job(job: Job, progress: bool = True) -> Path:
 
     advance("draws", "drawn", job.samples, keep_draws)
     sampling_s = ckpt["elapsed"]
-    samples = to_latent(np.concatenate(ckpt["samples"], axis=1), np)
     extra = {k: np.concatenate([s[k] for s in ckpt["extra"]], axis=1)
              for k in ckpt["extra"][0]}
+    located = None
+    if extra["diverging"].any() and int(job.setting("divergence_replays")) > 0:
+        if progress:
+            print(f"[{job.name}] {int(extra['diverging'].sum())} divergent transitions: "
+                  f"replaying some to find where ({job.setting('divergence_replays')} "
+                  "gradients at most)", flush=True)
+        located = locate_divergences(prob, obj, ckpt, extra,
+                                     int(job.setting("divergence_replays")), job.seed)
+        if progress:
+            print(f"[{job.name}] {located['line']}", flush=True)
+    samples = to_latent(np.concatenate(ckpt["samples"], axis=1), np)
     # fixed after the warmup: one value per chain, kept per draw as ArviZ expects
     step = np.asarray(ckpt["state"].adapt_state.step_size, float).ravel()
     extra["step_size"] = np.broadcast_to(step[:, None], extra["diverging"].shape).copy()
     write_outputs(prob, samples, extra, partial, sampling_s, k_pp,
-                  map_warnings=ckpt.get("map_warnings", []))
+                  map_warnings=ckpt.get("map_warnings", []), divergences=located)
     ckpt_path.unlink()
     if out.exists():
         shutil.rmtree(out)

@@ -193,6 +193,9 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
     for key in ("chains", "warmup", "samples"):
         if key in sampler and (not isinstance(sampler[key], int) or sampler[key] < 1):
             raise UserError(f"{path}: key 'sampler.{key}' must be a positive integer")
+    if "divergence_replays" in sampler and (not isinstance(sampler["divergence_replays"], int)
+                                            or sampler["divergence_replays"] < 0):
+        raise UserError(f"{path}: key 'sampler.divergence_replays' must be an integer >= 0")
     if "stuck_divergent" in sampler and not 0 < _num(
             path, "sampler.stuck_divergent", sampler["stuck_divergent"]) <= 1:
         raise UserError(f"{path}: key 'sampler.stuck_divergent' must lie in (0, 1]")

@@ -186,6 +186,9 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
     diag["bfmi_per_chain"] = bfmi
     warnings = [f"low BFMI {min(bfmi):.2f} (< 0.3)"] if min(bfmi) < 0.3 else []
     warnings += [w for w in str(dt.attrs.get("map_warnings", "")).split("\n") if w]
+    if "divergences_located" in dt.attrs:
+        diag["divergences_located"] = json.loads(dt.attrs["divergences_located"])
+        warnings.append(f"where the divergences are: {diag['divergences_located']['line']}")
     if "step_size" in dt.sample_stats:  # absent from runs written before it was kept
         steps = np.asarray(dt.sample_stats["step_size"].values, float).mean(axis=1).tolist()
         diag["step_size_per_chain"] = steps
@@ -324,13 +327,16 @@ def prediction_figures(preds: list[dict], fitted: set[str]) -> dict[str, str]:
 
 
 def write_outputs(prob, samples, extra, folder: Path, sampling_s: float, key,
-                  map_warnings: list[str] = ()) -> None:
+                  map_warnings: list[str] = (), divergences: dict | None = None) -> None:
     """The outputs of a finished run: `posterior.nc`, then its summaries and report;
-    `map_warnings` (`infer.laplace_check`) are kept in `posterior.nc`'s attributes, so a
-    redrawn report keeps them."""
+    `map_warnings` (`infer.laplace_check`) and where the divergences are (`divergences`,
+    `infer.locate_divergences`) are kept in `posterior.nc`'s attributes, so a redrawn
+    report keeps them."""
     dt, curves = build_datatree(prob, samples, extra, key)
     if map_warnings:
         dt.attrs["map_warnings"] = "\n".join(map_warnings)
+    if divergences:
+        dt.attrs["divergences_located"] = json.dumps(divergences, default=float)
     dt.to_netcdf(str(folder / "posterior.nc"))
     write_summaries(prob, dt, folder, sampling_s, curves)
 

@@ -1,0 +1,141 @@
+"""Divergences located by test: leapfrog replays against closed forms, the blame on
+potentials whose parts are known, and the per-test fit against the likelihood."""
+
+import shutil
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from models.status import Status
+from pipeline.calibration.divergences import MAX_DELTA_ENERGY, locate, replay
+
+STIFF = 1e4  # curvature of the stiff direction: leapfrog is stable for step < 2/sqrt(STIFF)
+
+
+def quadratic(w):
+    return 0.5 * (STIFF * w[0] ** 2 + w[1] ** 2), np.array([STIFF * w[0], w[1]])
+
+
+@pytest.mark.parametrize("h, diverges", [(1.9, False), (2.1, True)])
+def test_a_replay_diverges_exactly_beyond_leapfrogs_stability_limit(h, diverges):
+    """For a harmonic potential of curvature k, leapfrog's amplitude stays bounded for
+    step * sqrt(k) < 2 and grows geometrically beyond (eigenvalues of its one-step map)."""
+    rng = np.random.default_rng(0)
+    end, steps, dh = replay(quadratic, np.array([0.01, 0.5]), h / np.sqrt(STIFF), np.eye(2),
+                            rng, max_steps=256)
+    if diverges:
+        # growth factor |lambda| = 1.88 per step at h = 2.1: 1000 is passed within 30 steps
+        assert end is not None and dh > MAX_DELTA_ENERGY and steps < 30
+    else:
+        assert end is None and steps == 256 and abs(dh) < MAX_DELTA_ENERGY / 10
+
+
+def test_a_replay_stops_where_the_potential_becomes_infinite():
+    def walled(w):
+        if w[0] >= 1.0:
+            return np.inf, np.zeros(2)
+        return 0.5 * w @ w, w.copy()
+
+    end, steps, dh = replay(walled, np.array([0.99, 0.0]), 0.3, np.eye(2),
+                            np.random.default_rng(3), max_steps=100)
+    assert end is not None and end[0] >= 1.0 and dh == np.inf and steps < 100
+
+
+def two_tests(wall: float):
+    """Potential and fit of two 'tests': A stiff along w0, B soft along w1 and failing
+    (a yield) beyond w1 = `wall`; no prior."""
+
+    def parts(rows):
+        rows = np.atleast_2d(rows)
+        ll = np.stack([-0.5 * STIFF * rows[:, 0] ** 2, -0.5 * rows[:, 1] ** 2], axis=1)
+        ok = np.stack([np.ones(len(rows), bool), rows[:, 1] < wall], axis=1)
+        status = np.where(ok, Status.OK, Status.YIELD)
+        return {"loglik": np.where(ok, ll, -np.inf), "ok": ok, "status": status,
+                "fail_eps_a": np.where(ok, 0.2, 0.05)}
+
+    def potential(w):
+        ll = parts(w)["loglik"][0]
+        return -ll.sum(), np.array([STIFF * w[0], w[1]])
+
+    return potential, parts
+
+
+def draws_near(w0, n=20):
+    w = np.tile(np.asarray(w0, float), (2, n, 1))
+    div = np.zeros((2, n), bool)
+    div[0, 3] = div[1, 7] = True
+    return w, div, np.full((2, n), 10)
+
+
+def test_divergences_are_blamed_on_the_stiff_test_or_the_wall():
+    # step beyond the stability limit of A's curvature, no wall within reach: A
+    potential, fit = two_tests(wall=50.0)
+    w, div, steps = draws_near([0.01, 0.0])
+    out = locate(potential, fit, ["A", "B"], w, div, steps, np.full(2, 2.1 / np.sqrt(STIFF)),
+                 np.stack([np.eye(2)] * 2), budget=400)
+    assert out["divergent_draws"] == 2 and out["draws_replayed"] == 2
+    assert out["diverged"] > 0 and {r["test"] for r in out["at"]} == {"A"}
+    assert all(r["how"] == "falls" and r["fall"] > MAX_DELTA_ENERGY / 2 for r in out["at"])
+    assert "the log-likelihood of test A falls most" in out["line"]
+    # along A's stiff coordinate, here named in a coordinate system of its own
+    out = locate(potential, fit, ["A", "B"], w, div, steps, np.full(2, 2.1 / np.sqrt(STIFF)),
+                 np.stack([np.eye(2)] * 2), budget=400,
+                 coordinates=(["b", "a"], lambda rows: rows[:, ::-1] * 3.0))
+    first, name = out["direction"].split()[:2]
+    assert name == "a" and float(first) > 0.95 and out["line"].endswith(
+        f"they ran along ({out['direction']})")
+    # a stable step, draws next to B's wall: B fails there, named with its status
+    potential, fit = two_tests(wall=1.0)
+    w, div, steps = draws_near([0.0, 0.95])
+    out = locate(potential, fit, ["A", "B"], w, div, steps, np.full(2, 0.01),
+                 np.stack([np.eye(2)] * 2), budget=400)
+    assert out["diverged"] > 0 and {(r["test"], r["how"]) for r in out["at"]} == {("B", "fails")}
+    assert "where test B fails (yield at eps_a 0.05)" in out["line"]
+    assert out["gradients"] <= 400 and out["replays"] <= 8  # 2 draws, 4 replays each
+
+
+def test_divergences_no_replay_reproduces_are_said_to_be_rare():
+    potential, fit = two_tests(wall=50.0)
+    w, div, steps = draws_near([0.0, 0.0])
+    out = locate(potential, fit, ["A", "B"], w, div, steps, np.full(2, 0.5 / np.sqrt(STIFF)),
+                 np.stack([np.eye(2)] * 2), budget=100)
+    assert out["diverged"] == 0 and out["at"] == [] and "rare momenta" in out["line"]
+    assert locate(potential, fit, ["A", "B"], w, np.zeros_like(div), steps, np.ones(2),
+                  np.stack([np.eye(2)] * 2), budget=100) is None
+
+
+def test_the_fit_by_test_and_the_prior_add_up_to_the_potential(tmp_path):
+    """`fit_by_test` on a real job against the compiled potential: the prior written out
+    here (Normal in each coordinate, half-normal noise scales with their log Jacobian)
+    plus the tests' log-likelihoods is minus the potential; a rejected yield is a failed,
+    infinite test."""
+    from models.likelihood import noise_prior
+    from pipeline.calibration.infer import build_problem, fit_by_test, latent_keys, objective
+    from pipeline.calibration.job import load_job
+    from tests.test_infer import BUNDLED, JOB
+
+    shutil.copy(BUNDLED / "drained_200kpa.csv", tmp_path)
+    (tmp_path / "job.toml").write_text(JOB.format(out=tmp_path / "out").replace(
+        'points = 11', 'points = 11\nyield_edge = "reject"'))
+    prob = build_problem(load_job(tmp_path / "job.toml"))
+    keys = latent_keys(prob)
+    good = {"z_lambda": np.log(95.0), "z_lambda1": np.log(11.0 / 95.0),
+            "log_sigma_q": np.log(3.0), "log_sigma_v": np.log(5e-4)}
+    bad = {**good, "z_lambda": np.log(1e-3)}  # yields: rejected by this job
+    rows = np.array([[p[k] for k in keys] for p in (good, bad)])
+    fit = fit_by_test(prob, rows)
+    _, obj = objective(prob)
+    prior = 0.0
+    for k in keys:
+        if k.startswith("z_"):
+            pr = prob.spec.priors[k[2:]]
+            prior += stats.norm(pr.loc, pr.scale).logpdf(good[k])
+        else:
+            prior += stats.halfnorm(scale=noise_prior(prob.spec, k[4:])).logpdf(
+                np.exp(good[k])) + good[k]
+    assert fit["ok"][0, 0] and np.isfinite(fit["loglik"][0, 0])
+    assert -obj(rows[0])[0] == pytest.approx(fit["loglik"][0, 0] + prior, rel=1e-9)
+    assert not fit["ok"][1, 0] and fit["loglik"][1, 0] == -np.inf
+    assert fit["status"][1, 0] == Status.YIELD and 0 < abs(fit["fail_eps_a"][1, 0]) < 0.2
+    assert obj(rows[1])[0] == np.inf
