@@ -16,14 +16,15 @@
 # Writes reports/fundao/ (first run) and reports/fundao/hardening/ (next step): the runs'
 # tables, job files and logs.
 #   bash scripts/fundao.sh PATH/TO/test_results.csv          both steps
+#   bash scripts/fundao.sh PATH/TO/test_results.csv --first  the first step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --next   the second step only
 set -euo pipefail
 if [[ $# -lt 1 || ! -f "$1" ]]; then
-    echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [--next] (file not found: ${1:-none})" >&2
+    echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [--first|--next] (file not found: ${1:-none})" >&2
     exit 2
 fi
 step="${2:-all}"
-case "$step" in all | --next) ;; *) echo "fundao.sh: unknown option $step (--next)" >&2; exit 2 ;; esac
+case "$step" in all | --first | --next) ;; *) echo "fundao.sh: unknown option $step (--first, --next)" >&2; exit 2 ;; esac
 SRC="$(cd "$(dirname "$1")" && pwd)/$(basename "$1")"
 cd "$(dirname "$0")/.."
 ROOT="$PWD"
@@ -46,7 +47,9 @@ run() {  # run MODEL DEST [job init options...]
     echo "wrote $dest/"
 }
 
-if [[ "$step" == all ]]; then
+if [[ "$step" != --next ]]; then
     run hardening_nD reports/fundao
 fi
-run hardening reports/fundao/hardening --sampler target_accept=0.95 --sampler samples=1000
+if [[ "$step" != --first ]]; then
+    run hardening reports/fundao/hardening --sampler target_accept=0.95 --sampler samples=1000
+fi

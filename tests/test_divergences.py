@@ -42,15 +42,17 @@ def test_a_replay_stops_where_the_potential_becomes_infinite():
     assert end is not None and end[0] >= 1.0 and dh == np.inf and steps < 100
 
 
-def two_tests(wall: float):
-    """Potential and fit of two 'tests': A stiff along w0, B soft along w1 and failing
-    (a yield) beyond w1 = `wall`; no prior."""
+def two_tests(wall: float, held: float = np.inf):
+    """Potential and fit of two 'tests': A stiff along w0 (its curve held as plastic from
+    a yield beyond |w0| = `held`), B soft along w1 and failing (a yield) beyond w1 =
+    `wall`; no prior."""
 
     def parts(rows):
         rows = np.atleast_2d(rows)
         ll = np.stack([-0.5 * STIFF * rows[:, 0] ** 2, -0.5 * rows[:, 1] ** 2], axis=1)
         ok = np.stack([np.ones(len(rows), bool), rows[:, 1] < wall], axis=1)
         status = np.where(ok, Status.OK, Status.YIELD)
+        status[:, 0] = np.where(np.abs(rows[:, 0]) > held, Status.YIELD, Status.OK)
         return {"loglik": np.where(ok, ll, -np.inf), "ok": ok, "status": status,
                 "fail_eps_a": np.where(ok, 0.2, 0.05)}
 
@@ -78,6 +80,15 @@ def test_divergences_are_blamed_on_the_stiff_test_or_the_wall():
     assert out["diverged"] > 0 and {r["test"] for r in out["at"]} == {"A"}
     assert all(r["how"] == "falls" and r["fall"] > MAX_DELTA_ENERGY / 2 for r in out["at"])
     assert "the log-likelihood of test A falls most" in out["line"]
+    assert "held" not in out["line"] and not any("held" in r for r in out["at"])
+    # the same where A's curve is held from a yield away from the draws: said so
+    held_potential, held_fit = two_tests(wall=50.0, held=0.05)
+    out = locate(held_potential, held_fit, ["A", "B"], w, div, steps,
+                 np.full(2, 2.1 / np.sqrt(STIFF)), np.stack([np.eye(2)] * 2), budget=400)
+    held = [r for r in out["at"] if "held" in r]
+    assert held and all(r["held"] == "yield" and r["eps_a"] == 0.2 for r in held)
+    assert f"its curve held as plastic from yield at eps_a 0.2 in {len(held)} of them" in (
+        out["line"])
     # along A's stiff coordinate, here named in a coordinate system of its own
     out = locate(potential, fit, ["A", "B"], w, div, steps, np.full(2, 2.1 / np.sqrt(STIFF)),
                  np.stack([np.eye(2)] * 2), budget=400,

@@ -134,7 +134,11 @@ def _blame(names: list[str], start: dict, end: dict, rise: float) -> dict:
     prior = float(rise - fall.sum())
     if prior > fall[i]:
         return {"test": None, "how": "prior", "fall": prior}
-    return {"test": names[i], "how": "falls", "fall": float(fall[i])}
+    out = {"test": names[i], "how": "falls", "fall": float(fall[i])}
+    if int(end["status"][i]) != Status.OK:  # a usable curve that did not solve: held
+        out.update(held=Status(int(end["status"][i])).name.lower(),
+                   eps_a=float(abs(end["fail_eps_a"][i])))
+    return out
 
 
 def _line(out: dict) -> str:
@@ -156,8 +160,15 @@ def _line(out: dict) -> str:
             parts.append(f"{n} where test {test} fails ({status} at eps_a {eps:.3g})")
         elif how == "falls":
             fall = np.median([r["fall"] for r in rows])
+            held = [r for r in rows if "held" in r]
+            note = ""
+            if held:  # the hold's kink, where a curve starts to be held, can be the cause
+                status = Counter(r["held"] for r in held).most_common(1)[0][0]
+                eps = np.median([r["eps_a"] for r in held])
+                note = (f"; its curve held as plastic from {status} at eps_a {eps:.3g} in "
+                        f"{len(held)} of them")
             parts.append(f"{n} where the log-likelihood of test {test} falls most (by "
-                         f"{fall:.3g})")
+                         f"{fall:.3g}{note})")
         elif how == "prior":
             parts.append(f"{n} where the prior and noise scales rise most (a funnel)")
         else:
