@@ -81,11 +81,11 @@ def locate(potential: Callable, fit: Callable, names: list[str], w: np.ndarray,
     rng = np.random.default_rng(seed)
     picks = where[rng.choice(len(where), min(DRAWS, len(where)), replace=False)]
     starts, ends, spent, tried = [], [], 0, 0
-    while spent < budget and tried < REPLAYS * len(picks):  # round robin over the draws
+    while spent + 1 < budget and tried < REPLAYS * len(picks):  # round robin over draws
         c, d = picks[tried % len(picks)]
-        steps = int(min(MAX_STEPS, 2 * num_steps[c, d] + 8, budget - spent))
+        steps = int(min(MAX_STEPS, 2 * num_steps[c, d] + 8, budget - spent - 1))
         end, used, _ = replay(potential, w[c, d], float(step[c]), inv_mass[c], rng, steps)
-        spent, tried = spent + used, tried + 1
+        spent, tried = spent + used + 1, tried + 1  # and one at the start
         if end is not None:
             starts.append(w[c, d])
             ends.append(end)
