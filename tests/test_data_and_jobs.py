@@ -73,6 +73,8 @@ chains = 2
     ("xi = 1.6", "colour = 1", "params.fixed.colour"),
     ("chains = 2", "chains = 0", "sampler.chains"),
     ("chains = 2", "chainz = 2", "sampler.chainz"),
+    ("chains = 2", "divergence_replays = -1", "sampler.divergence_replays"),
+    ("chains = 2", "divergence_replays = 1.5", "sampler.divergence_replays"),
     ('name = "t"', 'name = "t', "malformed TOML"),
     ("chains = 2", 'chains = 2\n[solver]\nname = "euler"', "solver.name"),
     ("chains = 2", "chains = 2\n[solver]\nrtol = 2.0", "solver.rtol"),
