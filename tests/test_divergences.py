@@ -150,3 +150,43 @@ def test_the_fit_by_test_and_the_prior_add_up_to_the_potential(tmp_path):
     assert not fit["ok"][1, 0] and fit["loglik"][1, 0] == -np.inf
     assert fit["status"][1, 0] == Status.YIELD and 0 < abs(fit["fail_eps_a"][1, 0]) < 0.2
     assert obj(rows[1])[0] == np.inf
+
+
+@pytest.mark.slow
+def test_a_run_with_divergent_transitions_says_where_they_are(tmp_path):
+    """Through `run_job`: transitions flagged divergent (here by hand, on draws of a
+    posterior that has none) are replayed after the draws and the outcome reaches
+    `diagnostics.json`, its warnings and the report; these replays find no divergence."""
+    import json
+
+    from tests.test_infer import BUNDLED, JOB
+
+    from pipeline.calibration.infer import run_job
+    from pipeline.calibration.job import load_job
+    from pipeline.calibration.nuts import Sampler
+
+    shutil.copy(BUNDLED / "drained_200kpa.csv", tmp_path)
+    (tmp_path / "job.toml").write_text(JOB.format(out=tmp_path / "out").replace(
+        "samples = 1000", "samples = 100\ndivergence_replays = 200").replace(
+        "warmup = 300", "warmup = 100"))
+    real_run = Sampler.run
+
+    def run(self, state, args, n):
+        state, d = real_run(self, state, args, n)
+        if int(np.ravel(state.i)[0]) > self.warmup:  # draws: the third of each chain's
+            flags = np.array(d.diverging)
+            flags[:, 2] = True
+            d = d._replace(diverging=flags)
+        return state, d
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(Sampler, "run", run)
+        out = run_job(load_job(tmp_path / "job.toml"), progress=False)
+    diag = json.loads((out / "diagnostics.json").read_text())
+    loc = diag["divergences_located"]
+    assert diag["divergences"] == 2 and "2 divergent transitions" in diag["failed"]
+    assert loc["divergent_draws"] == 2 and loc["draws_replayed"] == 2
+    assert 0 < loc["gradients"] <= 200 and loc["replays"] <= 8
+    assert loc["diverged"] == 0 and "rare momenta" in loc["line"]
+    assert f"where the divergences are: {loc['line']}" in diag["warnings"]
+    assert "where the divergences are" in (out / "report.html").read_text()
