@@ -159,11 +159,10 @@ def test_a_run_with_divergent_transitions_says_where_they_are(tmp_path):
     `diagnostics.json`, its warnings and the report; these replays find no divergence."""
     import json
 
-    from tests.test_infer import BUNDLED, JOB
-
     from pipeline.calibration.infer import run_job
     from pipeline.calibration.job import load_job
     from pipeline.calibration.nuts import Sampler
+    from tests.test_infer import BUNDLED, JOB
 
     shutil.copy(BUNDLED / "drained_200kpa.csv", tmp_path)
     (tmp_path / "job.toml").write_text(JOB.format(out=tmp_path / "out").replace(
