@@ -189,3 +189,28 @@ def test_a_run_with_divergent_transitions_says_where_they_are(tmp_path):
     assert loc["diverged"] == 0 and "rare momenta" in loc["line"]
     assert f"where the divergences are: {loc['line']}" in diag["warnings"]
     assert "where the divergences are" in (out / "report.html").read_text()
+
+
+@pytest.mark.slow
+def test_a_stuck_warmup_with_no_test_failing_near_it_is_replayed_from_the_chains(tmp_path):
+    """The stuck-warmup stop (forced here: the tiny job's warmup is healthy) where no test
+    fails near the chains: its one line adds what replays from the chains' positions find,
+    and no output is left behind."""
+    import pipeline.calibration.infer as infer
+    from tests.test_infer import BUNDLED, JOB
+
+    from pipeline.calibration.job import load_job
+    from pipeline.io import UserError
+
+    shutil.copy(BUNDLED / "drained_200kpa.csv", tmp_path)
+    (tmp_path / "job.toml").write_text(JOB.format(out=tmp_path / "out").replace(
+        "warmup = 300", "warmup = 100\ndivergence_replays = 100"))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(infer, "stuck_warmup", lambda div, threshold: "forced")
+        with pytest.raises(UserError) as err:
+            infer.run_job(load_job(tmp_path / "job.toml"), progress=False)
+    msg = str(err.value)
+    assert "NUTS is stuck, no posterior returned: forced; no test fails near the chains" in msg
+    assert "; replayed from the chains: " in msg
+    assert "leapfrog replays from 2 of the 2 divergent draws diverged" in msg
+    assert not (tmp_path / "out").exists() and not (tmp_path / "out.partial").exists()

@@ -559,6 +559,9 @@ def stuck_warmup(diverging: np.ndarray, threshold: float) -> str | None:
             f"{worst} diverged (more than stuck_divergent = {threshold:g})")
 
 
+NO_FAILURE_NEAR = "no test fails near the chains"
+
+
 def _near_chains(prob: Problem, to_latent, w: np.ndarray, seed: int, n: int = 64) -> str:
     """Which tests fail near the chains' positions `w` (whitened, one row per chain)."""
     rng = np.random.default_rng(seed)
@@ -567,7 +570,7 @@ def _near_chains(prob: Problem, to_latent, w: np.ndarray, seed: int, n: int = 64
     lat = to_latent(near, np)
     rows = np.stack([lat[k] for k in latent_keys(prob)], axis=1)
     found = prior_failures(prob, rows, n)
-    return (f"near the chains: {found}" if found else "no test fails near the chains (an "
+    return (f"near the chains: {found}" if found else f"{NO_FAILURE_NEAR} (an "
             "ill-conditioned posterior: too many free parameters for these tests?)")
 
 
@@ -632,15 +635,15 @@ def _potential_gen(potential, names: tuple[str, ...]):
     return gen
 
 
-def locate_divergences(prob: Problem, obj: Objective, ckpt: dict, extra: dict, budget: int,
-                       seed: int) -> dict | None:
-    """`divergences.locate` for a run's draws (its checkpoint `ckpt`, sample stats
-    `extra`): replays in the sampler's whitened coordinates with its adapted step sizes
-    and mass matrices, the tests' fit from `fit_by_test`."""
+def locate_divergences(prob: Problem, obj: Objective, ckpt: dict, w: np.ndarray,
+                       extra: dict, budget: int, seed: int) -> dict | None:
+    """`divergences.locate` for a run's positions `w` (chain, draw, whitened coordinate)
+    and their sample stats `extra` (`diverging`, `num_steps`): replays in the sampler's
+    whitened coordinates with the step sizes and mass matrices of its state in the
+    checkpoint `ckpt`, the tests' fit from `fit_by_test`."""
     from pipeline.calibration.divergences import locate
 
     _, x_map, L = _laplace(ckpt)
-    w = np.concatenate(ckpt["samples"], axis=1)
     chains, dim = w.shape[0], w.shape[-1]
     adapt = ckpt["state"].adapt_state
     inv_mass = adapt.inverse_mass_matrix
@@ -797,9 +800,18 @@ def run_job(job: Job, progress: bool = True) -> Path:
         stuck = stuck_warmup(div, float(job.setting("stuck_divergent")))
         if stuck:
             w = np.asarray(ckpt["state"].z).reshape(job.chains, -1)
+            near = _near_chains(prob, to_latent, w, job.seed)
+            if near.startswith(NO_FAILURE_NEAR) and int(job.setting("divergence_replays")):
+                # no wall: where the chains' own trajectories break down says more
+                located = locate_divergences(
+                    prob, obj, ckpt, w[:, None], {
+                        "diverging": np.ones((job.chains, 1), bool),
+                        "num_steps": np.asarray(ckpt["state"].num_steps).reshape(-1, 1)},
+                    int(job.setting("divergence_replays")), job.seed)
+                near += f"; replayed from the chains: {located['line']}"
             shutil.rmtree(partial)  # nothing half-written is left behind
             raise UserError(f"{job.path}: NUTS is stuck, no posterior returned: {stuck}; "
-                            f"{_near_chains(prob, to_latent, w, job.seed)}")
+                            f"{near}")
 
     def keep_draws(d) -> None:
         ckpt["samples"].append(d.z)
@@ -816,8 +828,8 @@ def run_job(job: Job, progress: bool = True) -> Path:
             print(f"[{job.name}] {int(extra['diverging'].sum())} divergent transitions: "
                   f"replaying some to find where ({job.setting('divergence_replays')} "
                   "gradients at most)", flush=True)
-        located = locate_divergences(prob, obj, ckpt, extra,
-                                     int(job.setting("divergence_replays")), job.seed)
+        located = locate_divergences(prob, obj, ckpt, np.concatenate(ckpt["samples"], axis=1),
+                                     extra, int(job.setting("divergence_replays")), job.seed)
         if progress:
             print(f"[{job.name}] {located['line']}", flush=True)
     samples = to_latent(np.concatenate(ckpt["samples"], axis=1), np)
