@@ -197,10 +197,9 @@ def test_a_stuck_warmup_with_no_test_failing_near_it_is_replayed_from_the_chains
     fails near the chains: its one line adds what replays from the chains' positions find,
     and no output is left behind."""
     import pipeline.calibration.infer as infer
-    from tests.test_infer import BUNDLED, JOB
-
     from pipeline.calibration.job import load_job
     from pipeline.io import UserError
+    from tests.test_infer import BUNDLED, JOB
 
     shutil.copy(BUNDLED / "drained_200kpa.csv", tmp_path)
     (tmp_path / "job.toml").write_text(JOB.format(out=tmp_path / "out").replace(
