@@ -14,17 +14,20 @@
 # ridge) and 33 transitions diverged, so the Hertz energy (`hardening`, n_D = 1/2) at a
 # higher target acceptance and twice the draws.
 # Writes reports/fundao/ (first run) and reports/fundao/hardening/ (next step): the runs'
-# tables, job files and logs.
-#   bash scripts/fundao.sh PATH/TO/test_results.csv          both steps
+# tables, job files and logs. The third step follows the first run's line on its
+# divergences (all on TX-19, the loose test at 50 kPa, along the B0-n_D ridge): the first
+# run's job with the loose TX-18 (100 kPa) fitted too, reports/fundao/four_tests/.
+#   bash scripts/fundao.sh PATH/TO/test_results.csv          all three steps
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --first  the first step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --next   the second step only
+#   bash scripts/fundao.sh PATH/TO/test_results.csv --third  the third step only
 set -euo pipefail
 if [[ $# -lt 1 || ! -f "$1" ]]; then
-    echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [--first|--next] (file not found: ${1:-none})" >&2
+    echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [--first|--next|--third] (file not found: ${1:-none})" >&2
     exit 2
 fi
 step="${2:-all}"
-case "$step" in all | --first | --next) ;; *) echo "fundao.sh: unknown option $step (--first, --next)" >&2; exit 2 ;; esac
+case "$step" in all | --first | --next | --third) ;; *) echo "fundao.sh: unknown option $step (--first, --next, --third)" >&2; exit 2 ;; esac
 SRC="$(cd "$(dirname "$1")" && pwd)/$(basename "$1")"
 cd "$(dirname "$0")/.."
 ROOT="$PWD"
@@ -33,9 +36,9 @@ WORK="$(mktemp -d)"
 trap 'rm -rf "$WORK"' EXIT
 .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab"
 
-run() {  # run MODEL DEST [job init options...]
-    local model="$1" dest="$2" name="fundao-$1"
-    shift 2
+run() {  # run MODEL DEST NAME [job init options...]
+    local model="$1" dest="$2" name="$3"
+    shift 3
     .venv/bin/gsh job init "$WORK/lab/tests.csv" --model "$model" --name "$name" \
         --out "$WORK/lab/$name.toml" --e-min 0.55 --e-max 1.0 "$@"
     (cd "$WORK" && "$ROOT/.venv/bin/gsh" infer "lab/$name.toml") 2>&1 | tee "$WORK/infer.log"
@@ -47,9 +50,13 @@ run() {  # run MODEL DEST [job init options...]
     echo "wrote $dest/"
 }
 
-if [[ "$step" != --next ]]; then
-    run hardening_nD reports/fundao
+if [[ "$step" == all || "$step" == --first ]]; then
+    run hardening_nD reports/fundao fundao-hardening_nD
 fi
-if [[ "$step" != --first ]]; then
-    run hardening reports/fundao/hardening --sampler target_accept=0.95 --sampler samples=1000
+if [[ "$step" == all || "$step" == --next ]]; then
+    run hardening reports/fundao/hardening fundao-hardening --sampler target_accept=0.95 --sampler samples=1000
+fi
+if [[ "$step" == all || "$step" == --third ]]; then
+    .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab" --also-fit TX-18
+    run hardening_nD reports/fundao/four_tests fundao-hardening_nD-four
 fi
