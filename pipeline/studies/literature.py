@@ -97,8 +97,10 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # sizes 0.124 and 0.0083 (reports/kfs/modes_joint_hardening_nD.log); it cannot
           # pass r-hat as it stands. With a yield rejected (YIELD_EDGE) the second mode is
           # excluded; a shorter run, to finish within a working session on 2 cores: one
-          # mode (r-hat 1.008), ESS 290 and 28 divergences at the rejection's wall
-          # (reports/kfs/run_joint_hardening_nD_reject.log, 59 min)
+          # mode (r-hat 1.008), ESS 290 and 28 divergences at the rejection's wall (59 min);
+          # rerun on another machine, r-hat 1.0098, ESS 192, 58 divergences, located where
+          # TMD2 or TMD7 yields just before its last point
+          # (reports/kfs/run_joint_hardening_nD_reject.log, 39 min)
           "kfs-joint-hardening_nD": {"warmup": 400, "samples": 800, "target_accept": 0.99}}
 # jobs whose curves that yield are rejected, not held as ideally plastic: in the joint
 # hardening_nD posterior the hold made a second mode, the three loosest drained tests held at
