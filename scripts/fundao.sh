@@ -11,8 +11,8 @@
 # curves reach; they are a user's choice, not measured values.
 # Then the user's next step that the first run's report suggests: B0 is not narrowed by
 # three tests with the exponent n_D free (posterior as wide as its prior, the B0-n_D
-# ridge) and 33 transitions diverged, so the Hertz energy (`hardening`, n_D = 1/2) at a
-# higher target acceptance and twice the draws.
+# ridge) and transitions diverged along that ridge (reports/fundao/README.md), so the
+# Hertz energy (`hardening`, n_D = 1/2) at a higher target acceptance and twice the draws.
 # Writes reports/fundao/ (first run) and reports/fundao/hardening/ (next step): the runs'
 # tables, job files and logs. The third step follows the first run's line on its
 # divergences (all on TX-19, the loose test at 50 kPa, along the B0-n_D ridge): the first

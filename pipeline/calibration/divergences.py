@@ -148,13 +148,12 @@ def _line(out: dict) -> str:
     if not out["at"]:
         return (head + " (twice their transitions' length): the divergences are rare "
                 "momenta, not one region of the posterior")
-    what = Counter()
+    what: dict[tuple, list[dict]] = {}
     for r in out["at"]:
-        what[(r["how"], r["test"], r.get("status"))] += 1
+        what.setdefault((r["how"], r["test"], r.get("status")), []).append(r)
     parts = []
-    for (how, test, status), n in what.most_common(3):
-        rows = [r for r in out["at"] if (r["how"], r["test"], r.get("status")) == (how, test,
-                                                                                    status)]
+    for (how, test, status), rows in sorted(what.items(), key=lambda kv: -len(kv[1]))[:3]:
+        n = len(rows)
         if how == "fails":
             eps = np.median([r["eps_a"] for r in rows])
             parts.append(f"{n} where test {test} fails ({status} at eps_a {eps:.3g})")

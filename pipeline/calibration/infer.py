@@ -645,11 +645,8 @@ def locate_divergences(prob: Problem, obj: Objective, ckpt: dict, w: np.ndarray,
 
     _, x_map, L = _laplace(ckpt)
     chains, dim = w.shape[0], w.shape[-1]
-    adapt = ckpt["state"].adapt_state
-    inv_mass = adapt.inverse_mass_matrix
-    if isinstance(inv_mass, dict):  # NumPyro's layout for positions given as a dict
-        inv_mass = next(iter(inv_mass.values()))
-    inv_mass = np.asarray(inv_mass, float).reshape(chains, dim, dim)
+    adapt = ckpt["state"].adapt_state  # positions are arrays: one dense matrix per chain
+    inv_mass = np.asarray(adapt.inverse_mass_matrix, float).reshape(chains, dim, dim)
 
     def potential(wi: np.ndarray) -> tuple[float, np.ndarray]:
         v, g = obj(x_map + L @ wi)
