@@ -67,10 +67,16 @@ per output interval, `integrate.MAX_STRAIN_STEP_OEDOMETRIC`): the default steps 
 chosen so that the exact curves of the KFS jobs pass. Any other failed solve (and a
 yield or loose state at the first point) adds `-inf` (a divergence for NUTS), its points
 are masked, and nothing becomes NaN.
+
+A late hold (`ModelSpec.yield_hold_from`, a fraction of each test's points) holds only a
+yield in the last part of a test and rejects an earlier one: the likelihood stays smooth
+where the yield strain crosses the test's end, and a posterior mode whose curves are held
+over long stretches (the joint KFS set's second mode) is excluded.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
@@ -190,6 +196,9 @@ class ModelSpec:
     sigma_v: float = 0.005  # half-normal scale of the eps_v noise
     noise_scale: str = "absolute"  # or "stress": stress noise relative to each test's level
     yield_edge: str = "plastic"  # or "reject": a curve that yields adds -inf
+    # with "plastic": only a yield at or after this fraction of a test's points is held,
+    # an earlier one is a failed solve (`held_curves`)
+    yield_hold_from: float = 0.0
     sigma_rel: float = 0.05  # half-normal scale of a relative stress noise
     solver: tuple[tuple[str, object], ...] = ()  # overrides of each scene's default solver
     rho0_range: tuple[float, float] | None = None  # lowest, highest initial density [kg/m^3]
@@ -209,9 +218,18 @@ class ModelSpec:
         if self.yield_edge not in YIELD_EDGES:
             raise ValueError(f"yield_edge must be one of {', '.join(YIELD_EDGES)}, got "
                              f"{self.yield_edge!r}")
+        if not 0.0 <= self.yield_hold_from < 1.0:
+            raise ValueError(f"yield_hold_from must lie in [0, 1), got {self.yield_hold_from}")
         if self.noise_scale not in NOISE_SCALES:
             raise ValueError(f"noise_scale must be one of {', '.join(NOISE_SCALES)}, got "
                              f"{self.noise_scale!r}")
+
+
+    @property
+    def hold_from(self) -> float | None:
+        """The `held_curves` argument: from which fraction of a test's points a yield is
+        held as plastic; None where every yield is rejected."""
+        return self.yield_hold_from if self.yield_edge == "plastic" else None
 
 
 def solver_for(spec: ModelSpec, scene: Scene) -> SolverConfig:
@@ -333,20 +351,24 @@ def channels_of(groups) -> tuple[str, ...]:
     return tuple(c for c in CHANNELS if c in used)
 
 
-def held_curves(res, plastic: bool = True
+def held_curves(res, hold_from: float | None = 0.0
                 ) -> tuple[jax.Array, jax.Array, dict[str, jax.Array]]:
     """What the likelihood compares with data from a (batched) `Result`: `(ok, valid,
     values)`, `ok` per curve, `valid` per point and the observable channels by name.
 
-    With `plastic`, a curve that yields after its first point is continued as ideally
-    plastic (module docstring): its points from `fail_index` on hold the state where it
-    failed, and the curve counts as usable; so is one whose step became too stiff for
-    RK4 (`Status.STIFF`: liquefaction, or the approach of the yield edge). Any other
-    failure leaves it unusable.
+    A curve that yields after its first point, and at or after the fraction `hold_from`
+    of its points (`ModelSpec.yield_hold_from`), is continued as ideally plastic (module
+    docstring): its points from `fail_index` on hold the state where it failed, and the
+    curve counts as usable; so is one whose step became too stiff for RK4
+    (`Status.STIFF`: liquefaction, or the approach of the yield edge). An earlier yield,
+    any yield where `hold_from` is None (`yield_edge = "reject"`), and any other failure
+    leave the curve unusable.
     """
     n = res.t.shape[-1]
     at = jnp.clip(res.fail_index, 0, n - 1)[..., None]
-    yielded = jnp.isin(res.status, jnp.array(PLASTIC)) & (res.fail_index > 0) & plastic
+    # the first output index held: static, since `n` and `hold_from` are
+    first = n if hold_from is None else max(1, math.ceil(hold_from * (n - 1) - 1e-9))
+    yielded = jnp.isin(res.status, jnp.array(PLASTIC)) & (res.fail_index >= first)
     ok = (res.status == Status.OK) | yielded
     tail = yielded[..., None] & (jnp.arange(n) >= res.fail_index[..., None])
 
@@ -415,7 +437,7 @@ def gsh_model(
     for g, (scene, _) in enumerate(groups):
         solver = solver_for(spec, scene)
         res = jax.vmap(lambda s: simulate(p, s, solver))(scene)  # noqa: B023
-        ok, valid, predicted = held_curves(res, spec.yield_edge == "plastic")
+        ok, valid, predicted = held_curves(res, spec.hold_from)
         n_failed = n_failed + jnp.sum(~ok)
         numpyro.factor(f"failed_{g}", jnp.where(jnp.all(ok), 0.0, -jnp.inf))
         for c in OBSERVED[scene.kind]:
@@ -505,7 +527,7 @@ def curves(spec: ModelSpec, base: Params, groups, latent: dict[str, jax.Array]):
     where invalid) and the validity mask, at one latent point."""
     out = []
     for (scene, _), res in zip(groups, simulated(spec, base, groups, latent), strict=True):
-        _, valid, values = held_curves(res, spec.yield_edge == "plastic")
+        _, valid, values = held_curves(res, spec.hold_from)
         out.append(({c: jnp.where(valid, values[c], 0.0) for c in OBSERVED[scene.kind]},
                     valid))
     return out

@@ -101,6 +101,10 @@ JOB: dict[str, tuple[Key, ...]] = {
             "energy's convexity limit) or dilates to random loose packing inside a test: "
             "continued as ideally plastic, its values held where it happens (`plastic`), "
             "or a failed solve with likelihood 0 (`reject`)", choices=YIELD_EDGES),
+        Key("yield_hold_from", "number", 0.0, "with `yield_edge = \"plastic\"`: hold only "
+            "a yield at or after this fraction of a test's points (in [0, 1), its loading "
+            "from start to end) and reject an earlier one; 0 holds every yield after the "
+            "first point"),
         Key("description", "string", None, "free text, shown in the report"),
     ),
     "tests": (

@@ -115,15 +115,17 @@ def test_holdout_tests_are_parsed_apart(tmp_path):
         load_job(bad)
 
 
-def test_a_bundled_job_that_rejects_yields_says_so_and_the_others_hold_them(tmp_path):
+def test_a_bundled_job_with_a_late_hold_says_so_and_the_others_hold_every_yield(tmp_path):
     from pipeline.calibration.job import load_job
-    from pipeline.studies.literature import JOBS, JOBS_DIR, YIELD_EDGE, job_toml
+    from pipeline.studies.literature import JOBS, JOBS_DIR, YIELD, job_toml
 
-    assert set(YIELD_EDGE) <= set(JOBS)
+    assert set(YIELD) <= set(JOBS)
     for name in ("kfs-joint-hardening_nD", "kfs-joint-hardening"):
         path = tmp_path / f"{name}.toml"
         path.write_text(job_toml(name).replace("../../literature/kfs/", f"{KFS}/"))
-        assert load_job(path).yield_edge == YIELD_EDGE.get(name, "plastic")
+        job = load_job(path)
+        assert job.yield_edge == YIELD.get(name, {}).get("yield_edge", "plastic")
+        assert job.yield_hold_from == YIELD.get(name, {}).get("yield_hold_from", 0.0)
     # the committed job files are the ones the writer writes
     committed = (JOBS_DIR / "kfs-joint-hardening_nD" / "job.toml").read_text()
     assert committed == job_toml("kfs-joint-hardening_nD")

@@ -31,6 +31,29 @@ def _result(status, fail_index, n=6):
                   fail_t=jnp.zeros(m), fail_eps_a=jnp.zeros(m))
 
 
+def test_a_late_hold_keeps_only_the_yields_from_its_fraction_of_the_points_on():
+    """`hold_from`: a yield at output index k of n points is held where k / (n - 1) >=
+    hold_from (and k >= 1), an earlier one is unusable; None rejects every yield."""
+    from models.likelihood import held_curves
+
+    res = _result([Status.YIELD, Status.YIELD, Status.YIELD, Status.OK, Status.LOOSE,
+                   Status.STIFF], [1, 2, 3, 6, 2, 4])  # n = 6 points: index / 5
+    for hold_from, held in ((0.0, [1, 1, 1, 1, 1, 1]), (0.4, [0, 1, 1, 1, 1, 1]),
+                            (0.41, [0, 0, 1, 1, 0, 1]), (0.6, [0, 0, 1, 1, 0, 1]),
+                            (0.8, [0, 0, 0, 1, 0, 1]), (0.99, [0, 0, 0, 1, 0, 0]),
+                            (None, [0, 0, 0, 1, 0, 0])):
+        ok, valid, _ = held_curves(res, hold_from)
+        assert list(np.asarray(ok).astype(int)) == held, hold_from
+        assert (np.asarray(valid).all(axis=1) == np.asarray(held, bool)).all()
+    # where held, the values are those of the plain hold
+    q0 = np.asarray(held_curves(res, 0.0)[2]["q"])
+    np.testing.assert_array_equal(np.asarray(held_curves(res, 0.6)[2]["q"])[2], q0[2])
+    # a fraction that is exact in decimal but not in binary: 0.8 of 31 points is index 24
+    n = 31
+    res = _result([Status.YIELD] * 4, [23, 24, 25, 30], n=n)
+    assert list(np.asarray(held_curves(res, 0.8)[0])) == [False, True, True, True]
+
+
 def test_yielded_curves_are_held_at_the_failure_state_others_stay_unusable():
     from models.likelihood import held_curves
 
@@ -162,6 +185,22 @@ def test_a_curve_that_yields_gives_a_finite_potential_on_both_sides_of_its_end(t
     reject = make_potential(replace(prob.spec, yield_edge="reject"), prob.base, prob.groups,
                             prob.obs)
     assert float(reject(points[0])) == np.inf
+    # a late hold: finite while the earliest yield (the likelihood's own solves) lies at or
+    # after the held fraction of its test's points, a wall once it lies before it
+    from models.likelihood import PLASTIC, simulated
+
+    res = simulated(prob.spec, prob.base, prob.groups, points[0])
+    fails = np.concatenate([np.asarray(r.fail_index)[np.isin(np.asarray(r.status), PLASTIC)]
+                            for r in res])
+    first, n = int(fails.min()), res[0].t.shape[-1]
+    assert 1 <= first < n - 1  # a yield inside the tests, not at their first point
+
+    def late(frac):
+        return float(make_potential(replace(prob.spec, yield_hold_from=frac), prob.base,
+                                    prob.groups, prob.obs)(points[0]))
+
+    assert late(first / (n - 1)) == pytest.approx(float(pot(points[0])), rel=1e-12)
+    assert late((first + 0.5) / (n - 1)) == np.inf
 
 
 def _packing_job(tmp_path, extra=""):

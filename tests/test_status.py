@@ -200,10 +200,10 @@ def test_a_curve_that_dilates_to_loose_packing_is_continued_as_plastic():
     from models.likelihood import held_curves
 
     _, res = _dilating_loose(95.0)
-    ok, valid, values = held_curves(res, plastic=True)
+    ok, valid, values = held_curves(res, hold_from=0.0)
     assert bool(ok) and bool(np.all(np.asarray(valid)))
     np.testing.assert_allclose(values["eps_v"][-1], res.eps_v[int(res.fail_index)])
-    ok, valid, _ = held_curves(res, plastic=False)
+    ok, valid, _ = held_curves(res, hold_from=None)
     assert not bool(ok) and not bool(np.any(np.asarray(valid)))
 
     # the held values' derivative in alpha1 is finite and agrees with central differences
@@ -301,7 +301,7 @@ def test_liquefaction_past_rk4s_stability_limit_is_flagged_stiff_and_held():
     ok, valid, values = held_curves(res)
     assert bool(ok) and bool(np.all(np.asarray(valid)))
     assert float(values["p"][-1]) <= 0.1 * p[0]  # liquefied
-    assert not bool(held_curves(res, plastic=False)[0])
+    assert not bool(held_curves(res, hold_from=None)[0])
 
 
 @pytest.mark.slow

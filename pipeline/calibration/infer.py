@@ -99,7 +99,8 @@ def build_problem(job: Job) -> Problem:
             raise UserError(f"{job.path}: prior centre {exc} (test '{which}', e0 = {e0:g})"
                             ) from None
     spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise,
-                     noise_scale=job.noise_scale, yield_edge=job.yield_edge, model=job.model,
+                     noise_scale=job.noise_scale, yield_edge=job.yield_edge,
+                     yield_hold_from=job.yield_hold_from, model=job.model,
                      solver=tuple(sorted(job.solver.items())), rho0_range=rho0_range)
     scenes, data, curves = [], [], []
     for t in job.tests:
@@ -340,7 +341,7 @@ def fit_by_test(prob: Problem, latents: np.ndarray) -> dict[str, np.ndarray]:
            "status": np.zeros(shape, int), "fail_eps_a": np.zeros(shape)}
     for i, (t, scene) in enumerate(zip(prob.job.tests, prob.scenes, strict=True)):
         res = simulate_draws(prob, scene, vals)
-        ok, valid, values = held_curves(res, spec.yield_edge == "plastic")
+        ok, valid, values = held_curves(res, spec.hold_from)
         level = noise_levels(spec, t.kind, prob.data[i])
         for c in OBSERVED[t.kind]:
             ch = CHANNELS[c]

@@ -54,6 +54,7 @@ class Job:
     noise: str = default("job", "noise")
     noise_scale: str = default("job", "noise_scale")
     yield_edge: str = default("job", "yield_edge")
+    yield_hold_from: float = default("job", "yield_hold_from")
     sampler: dict[str, Any] = field(default_factory=dict)
     solver: dict[str, Any] = field(default_factory=dict)  # overrides of the scene defaults
     source: str = ""  # the parsed document, canonical: what a checkpoint must match
@@ -135,6 +136,13 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
     noise, noise_scale, yield_edge = (_choice(path, j, k, c) for k, c in (
         ("noise", ("gaussian", "student")), ("noise_scale", NOISE_SCALES),
         ("yield_edge", YIELD_EDGES)))
+    hold_from = _num(path, "job.yield_hold_from",
+                     j.get("yield_hold_from", default("job", "yield_hold_from")), positive=False)
+    if not 0 <= hold_from < 1:
+        raise UserError(f"{path}: key 'job.yield_hold_from' must lie in [0, 1), got {hold_from}")
+    if "yield_hold_from" in j and yield_edge != "plastic":
+        raise UserError(f"{path}: key 'job.yield_hold_from' needs yield_edge = \"plastic\" "
+                        f"(a rejected yield is never held)")
     points = j.get("points", default("job", "points"))
     if not isinstance(points, int) or points < 5:
         raise UserError(f"{path}: key 'job.points' must be an integer >= 5")
@@ -213,5 +221,6 @@ def parse_job(doc: dict, path: Path, output: str | Path | None = None,
     return Job(path=path, name=j.get("name", path.stem), model=model, output=out,
                tests=tests, free=list(free), fixed={k: float(v) for k, v in fixed.items()},
                priors=priors, points=points, noise=noise, noise_scale=noise_scale,
-               yield_edge=yield_edge, sampler=sampler, solver=solver,
+               yield_edge=yield_edge, yield_hold_from=hold_from, sampler=sampler,
+               solver=solver,
                source=json.dumps(doc, sort_keys=True, default=str), holdout=holdout)

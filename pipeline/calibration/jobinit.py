@@ -76,6 +76,7 @@ class JobTemplate:
     # measured curves at several pressures: each test's stress noise relative to its level
     noise_scale: str = "stress"
     yield_edge: str | None = None  # None: not written (the schema's default)
+    yield_hold_from: float | None = None  # None: not written (the schema's default)
     description: str = ""
     fixed: dict[str, float] = field(default_factory=dict)
     prior_loc: dict[str, float] = field(default_factory=dict)  # centres beside the defaults
@@ -113,6 +114,9 @@ def job_text(tpl: JobTemplate, tests: list[dict]) -> str:
              f"noise_scale = {_toml(tpl.noise_scale)}  # {_meaning('job', 'noise_scale')}"]
     if tpl.yield_edge is not None:
         lines.append(f"yield_edge = {_toml(tpl.yield_edge)}  # {_meaning('job', 'yield_edge')}")
+    if tpl.yield_hold_from is not None:
+        lines.append(f"yield_hold_from = {_toml(float(tpl.yield_hold_from))}  # "
+                     f"{_meaning('job', 'yield_hold_from')}")
     if tpl.description:
         lines.append(f"description = {_toml(tpl.description)}")
     lines.append("")

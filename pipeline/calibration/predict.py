@@ -73,7 +73,7 @@ def predictive(prob, posterior, tests, draws: int = 200, seed: int = 0,
             good = valid.any(axis=1)
         else:
             res = simulate_draws(prob, scene, vals)
-            ok, valid, values = held_curves(res, prob.spec.yield_edge == "plastic")
+            ok, valid, values = held_curves(res, prob.spec.hold_from)
             good = np.asarray(ok)
         chans = OBSERVED[t.kind]
         eps_a = r.eps_a.to_numpy()

@@ -95,19 +95,23 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # that passed the drained and undrained-both sets, with a longer warmup. Stopped
           # at 375 of 500 warmup iterations (1837 s): one chain in each of two modes, step
           # sizes 0.124 and 0.0083 (reports/kfs/modes_joint_hardening_nD.log); it cannot
-          # pass r-hat as it stands. With a yield rejected (YIELD_EDGE) the second mode is
+          # pass r-hat as it stands. With every yield rejected (YIELD) the second mode is
           # excluded; a shorter run, to finish within a working session on 2 cores: one
           # mode (r-hat 1.008), ESS 290 and 28 divergences at the rejection's wall (59 min);
           # rerun on another machine, r-hat 1.0098, ESS 192, 58 divergences, located where
           # TMD2 or TMD7 yields just before its last point
-          # (reports/kfs/run_joint_hardening_nD_reject.log, 39 min)
+          # (reports/kfs/run_joint_hardening_nD_reject.log, 39 min); then with the late hold
+          # (YIELD)
           "kfs-joint-hardening_nD": {"warmup": 400, "samples": 800, "target_accept": 0.99}}
-# jobs whose curves that yield are rejected, not held as ideally plastic: in the joint
+# jobs whose curves that yield are not always held as ideally plastic. In the joint
 # hardening_nD posterior the hold made a second mode, the three loosest drained tests held at
-# the yield edge from their 21st-25th points on (reports/kfs/modes_joint_hardening_nD.log); a
-# Laplace scan with the rejection put 1 of 40 draws at -inf and found every direction smooth
-# to one width (laplace_scan_joint_hardening_nD_reject.log)
-YIELD_EDGE = {"kfs-joint-hardening_nD": "reject"}
+# the yield edge from their points 21-25 of 30 on (reports/kfs/modes_joint_hardening_nD.log);
+# rejecting every yield excluded it, but put the divergences where TMD2 or TMD7 yields
+# just before its last point (run_joint_hardening_nD_reject.log; a Laplace scan had put 1 of
+# 40 draws at that wall, laplace_scan_joint_hardening_nD_reject.log). The late hold: a yield
+# from 80 % of a test's points on is held (the first mode's yields are at 93-98 %), an
+# earlier one rejected (the second mode's at 70-83 %)
+YIELD = {"kfs-joint-hardening_nD": {"yield_edge": "plastic", "yield_hold_from": 0.8}}
 # not longer: kfs-undrained-lode_hardening (leads the compression-only set's LOO, failed at
 # 300 + 300) at 600 + 1500 and 0.99 had not finished 150 warmup iterations in 18 min on 2
 # cores (beside another job for 7 of them); stopped
@@ -169,7 +173,7 @@ def job_toml(name: str) -> str:
     tpl = JobTemplate(name=name, model=model, output=f"runs/{name}", points=POINTS,
                       description=f"{desc}; model {model}", fixed=fixed, prior_loc=loc,
                       sampler={**SAMPLER, **LONGER.get(name, {})},
-                      yield_edge=YIELD_EDGE.get(name),
+                      **YIELD.get(name, {}),
                       header="written by pipeline.studies.literature.write_jobs; regenerate, "
                       "do not edit")
     return job_text(tpl, tests)
