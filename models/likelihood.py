@@ -536,3 +536,17 @@ def curves(spec: ModelSpec, base: Params, groups, latent: dict[str, jax.Array]):
 def pointwise_loglik(spec: ModelSpec, mean, sigma, obs):
     """Log-likelihood of each observed point under the noise model."""
     return _noise(spec, mean, sigma).log_prob(obs)
+
+
+def loglik_by_channel(spec: ModelSpec, kind: str, data: dict, means: dict,
+                          sigma: dict) -> dict[str, np.ndarray]:
+    """One test's point-wise log-likelihood per observed channel, shape (draw, point):
+    `means` by channel (draw, point), `sigma` the noise scales by site name (draw,), each
+    times the test's level (`noise_levels`). Invalid points are the caller's to mask."""
+    level = noise_levels(spec, kind, data)
+    out = {}
+    for c in OBSERVED[kind]:
+        ch = CHANNELS[c]
+        sig = np.asarray(sigma[ch.sigma])[:, None] * float(level[c])
+        out[c] = np.asarray(pointwise_loglik(spec, means[c], sig, np.asarray(data[ch.column])))
+    return out

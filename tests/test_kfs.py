@@ -115,7 +115,7 @@ def test_holdout_tests_are_parsed_apart(tmp_path):
         load_job(bad)
 
 
-def test_a_bundled_job_with_a_late_hold_says_so_and_the_others_hold_every_yield(tmp_path):
+def test_a_bundled_job_that_treats_yields_otherwise_says_so_and_the_others_hold_them(tmp_path):
     from pipeline.calibration.job import load_job
     from pipeline.studies.literature import JOBS, JOBS_DIR, YIELD, job_toml
 

@@ -321,15 +321,7 @@ def fit_by_test(prob: Problem, latents: np.ndarray) -> dict[str, np.ndarray]:
     import jax
     import jax.numpy as jnp
 
-    from models.likelihood import (
-        CHANNELS,
-        OBSERVED,
-        constrain,
-        held_curves,
-        model_values,
-        noise_levels,
-        pointwise_loglik,
-    )
+    from models.likelihood import constrain, held_curves, loglik_by_channel, model_values
 
     spec, keys = prob.spec, latent_keys(prob)
     col = {k: jnp.asarray(latents[:, i]) for i, k in enumerate(keys)}
@@ -342,12 +334,8 @@ def fit_by_test(prob: Problem, latents: np.ndarray) -> dict[str, np.ndarray]:
     for i, (t, scene) in enumerate(zip(prob.job.tests, prob.scenes, strict=True)):
         res = simulate_draws(prob, scene, vals)
         ok, valid, values = held_curves(res, spec.hold_from)
-        level = noise_levels(spec, t.kind, prob.data[i])
-        for c in OBSERVED[t.kind]:
-            ch = CHANNELS[c]
-            sig = np.asarray(sigma[ch.sigma])[:, None] * float(level[c])
-            mean = np.where(valid, np.asarray(values[c]), 0.0)
-            ll = np.asarray(pointwise_loglik(spec, mean, sig, prob.data[i][ch.column]))
+        means = {c: np.where(valid, np.asarray(v), 0.0) for c, v in values.items()}
+        for ll in loglik_by_channel(spec, t.kind, prob.data[i], means, sigma).values():
             out["loglik"][:, i] += np.where(valid, ll, 0.0).sum(axis=1)
         out["ok"][:, i] = np.asarray(ok)
         out["loglik"][~out["ok"][:, i], i] = -np.inf

@@ -94,10 +94,10 @@ def build_datatree(prob, samples: dict, extra: dict, key):
         CHANNELS,
         OBSERVED,
         constrain,
+        loglik_by_channel,
         model_values,
         noise_levels,
         noise_names,
-        pointwise_loglik,
     )
 
     spec = prob.spec
@@ -124,19 +124,18 @@ def build_datatree(prob, samples: dict, extra: dict, key):
         failed += ~np.all(valid, axis=1)
         fitted_curves[t.name] = ({c: np.asarray(means[c])[:, row] for c in OBSERVED[t.kind]},
                                  valid)
+        mean = {c: np.asarray(means[c])[:, row] for c in OBSERVED[t.kind]}
+        lls = loglik_by_channel(spec, t.kind, prob.data[i], mean, vals)
         level = noise_levels(spec, t.kind, prob.data[i])
         for j, c in enumerate(OBSERVED[t.kind]):
             ch = CHANNELS[c]
-            mean = np.asarray(means[c])[:, row]
             sig = np.asarray(vals[ch.sigma])[:, None] * float(level[c])
             site = f"{c}_{i}"
-            obs = np.asarray(prob.data[i][ch.column])
             dims[site] = [f"point_{i}"]
-            ll = np.asarray(pointwise_loglik(spec, mean, sig, obs))
-            groups_ll[site] = shape(np.where(valid, ll, -np.inf))
-            noise = np.asarray(jax.random.normal(keys[4 * i + j], mean.shape)) * sig
-            groups_pp[site] = shape(np.where(valid, mean + noise, np.nan))
-            groups_obs[site] = obs
+            groups_ll[site] = shape(np.where(valid, lls[c], -np.inf))
+            noise = np.asarray(jax.random.normal(keys[4 * i + j], mean[c].shape)) * sig
+            groups_pp[site] = shape(np.where(valid, mean[c] + noise, np.nan))
+            groups_obs[site] = np.asarray(prob.data[i][ch.column])
     stats = {"diverging": extra["diverging"], "energy": extra["energy"],
              "n_steps": extra["num_steps"], "failed_solves": shape(failed)}
     if "step_size" in extra:  # ArviZ's name for the sampler's (adapted) step size

@@ -100,18 +100,19 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # mode (r-hat 1.008), ESS 290 and 28 divergences at the rejection's wall (59 min);
           # rerun on another machine, r-hat 1.0098, ESS 192, 58 divergences, located where
           # TMD2 or TMD7 yields just before its last point
-          # (reports/kfs/run_joint_hardening_nD_reject.log, 39 min); then with the late hold
-          # (YIELD)
+          # (reports/kfs/run_joint_hardening_nD_reject.log, 39 min); with the late hold
+          # instead (YIELD), worse (run_joint_hardening_nD_late_hold.log, 43 min)
           "kfs-joint-hardening_nD": {"warmup": 400, "samples": 800, "target_accept": 0.99}}
 # jobs whose curves that yield are not always held as ideally plastic. In the joint
 # hardening_nD posterior the hold made a second mode, the three loosest drained tests held at
 # the yield edge from their points 21-25 of 30 on (reports/kfs/modes_joint_hardening_nD.log);
 # rejecting every yield excluded it, but put the divergences where TMD2 or TMD7 yields
 # just before its last point (run_joint_hardening_nD_reject.log; a Laplace scan had put 1 of
-# 40 draws at that wall, laplace_scan_joint_hardening_nD_reject.log). The late hold: a yield
-# from 80 % of a test's points on is held (the first mode's yields are at 93-98 %), an
-# earlier one rejected (the second mode's at 70-83 %)
-YIELD = {"kfs-joint-hardening_nD": {"yield_edge": "plastic", "yield_hold_from": 0.8}}
+# 40 draws at that wall, laplace_scan_joint_hardening_nD_reject.log). Tried and worse: the
+# late hold, yield_edge "plastic" with yield_hold_from 0.8 (the second mode's yields are at
+# 70-83 % of the tests): r-hat 1.012, ESS 92, 89 divergences, all at the new wall, TMD2
+# yielding at 73 % (reports/kfs/late_hold_joint_hardening_nD/)
+YIELD = {"kfs-joint-hardening_nD": {"yield_edge": "reject"}}
 # not longer: kfs-undrained-lode_hardening (leads the compression-only set's LOO, failed at
 # 300 + 300) at 600 + 1500 and 0.99 had not finished 150 warmup iterations in 18 min on 2
 # cores (beside another job for 7 of them); stopped
