@@ -71,7 +71,8 @@ are masked, and nothing becomes NaN.
 A late hold (`ModelSpec.yield_hold_from`, a fraction of each test's points) holds only a
 yield in the last part of a test and rejects an earlier one: the likelihood stays smooth
 where the yield strain crosses the test's end, and a posterior mode whose curves are held
-over long stretches (the joint KFS set's second mode) is excluded.
+over long stretches (the joint KFS set's second mode) is excluded. On that set it moved
+the wall into the typical set rather than out of it (reports/kfs/README.md).
 """
 
 from __future__ import annotations
@@ -223,7 +224,6 @@ class ModelSpec:
         if self.noise_scale not in NOISE_SCALES:
             raise ValueError(f"noise_scale must be one of {', '.join(NOISE_SCALES)}, got "
                              f"{self.noise_scale!r}")
-
 
     @property
     def hold_from(self) -> float | None:
@@ -539,7 +539,7 @@ def pointwise_loglik(spec: ModelSpec, mean, sigma, obs):
 
 
 def loglik_by_channel(spec: ModelSpec, kind: str, data: dict, means: dict,
-                          sigma: dict) -> dict[str, np.ndarray]:
+                      sigma: dict) -> dict[str, np.ndarray]:
     """One test's point-wise log-likelihood per observed channel, shape (draw, point):
     `means` by channel (draw, point), `sigma` the noise scales by site name (draw,), each
     times the test's level (`noise_levels`). Invalid points are the caller's to mask."""

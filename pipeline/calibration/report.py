@@ -122,9 +122,8 @@ def build_datatree(prob, samples: dict, extra: dict, key):
         means, valid = sims[g]
         valid = np.asarray(valid)[:, row]
         failed += ~np.all(valid, axis=1)
-        fitted_curves[t.name] = ({c: np.asarray(means[c])[:, row] for c in OBSERVED[t.kind]},
-                                 valid)
         mean = {c: np.asarray(means[c])[:, row] for c in OBSERVED[t.kind]}
+        fitted_curves[t.name] = (mean, valid)
         lls = loglik_by_channel(spec, t.kind, prob.data[i], mean, vals)
         level = noise_levels(spec, t.kind, prob.data[i])
         for j, c in enumerate(OBSERVED[t.kind]):
