@@ -538,15 +538,20 @@ def pointwise_loglik(spec: ModelSpec, mean, sigma, obs):
     return _noise(spec, mean, sigma).log_prob(obs)
 
 
+def noise_sd(spec: ModelSpec, kind: str, data: dict, sigma: dict) -> dict[str, np.ndarray]:
+    """Per observed channel of one test (`data` by curve column): the noise's scale of
+    each draw, shape (draw,), the channel's noise scale (`sigma` by site name) times the
+    test's level (`noise_levels`)."""
+    level = noise_levels(spec, kind, data)
+    return {c: np.asarray(sigma[CHANNELS[c].sigma]) * float(level[c]) for c in OBSERVED[kind]}
+
+
 def loglik_by_channel(spec: ModelSpec, kind: str, data: dict, means: dict,
                       sigma: dict) -> dict[str, np.ndarray]:
     """One test's point-wise log-likelihood per observed channel, shape (draw, point):
-    `means` by channel (draw, point), `sigma` the noise scales by site name (draw,), each
-    times the test's level (`noise_levels`). Invalid points are the caller's to mask."""
-    level = noise_levels(spec, kind, data)
-    out = {}
-    for c in OBSERVED[kind]:
-        ch = CHANNELS[c]
-        sig = np.asarray(sigma[ch.sigma])[:, None] * float(level[c])
-        out[c] = np.asarray(pointwise_loglik(spec, means[c], sig, np.asarray(data[ch.column])))
-    return out
+    `means` by channel (draw, point), noise scales as in `noise_sd`. Invalid points are
+    the caller's to mask."""
+    sd = noise_sd(spec, kind, data, sigma)
+    return {c: np.asarray(pointwise_loglik(spec, means[c], sd[c][:, None],
+                                           np.asarray(data[CHANNELS[c].column])))
+            for c in OBSERVED[kind]}

@@ -780,6 +780,7 @@ def run_job(job: Job, progress: bool = True) -> Path:
                 print(_progress_line(phase, ckpt[count], total, state, d, t0 - t_run),
                       flush=True)
 
+    replays = int(job.setting("divergence_replays"))  # gradients to locate divergences
     advance("warmup", "warmed", job.warmup, lambda d: ckpt["warmup_div"].append(d.diverging))
     if ckpt["warmup_div"]:  # checked once, when the warmup ends
         div, ckpt["warmup_div"] = np.concatenate(ckpt["warmup_div"], axis=1), []
@@ -787,13 +788,13 @@ def run_job(job: Job, progress: bool = True) -> Path:
         if stuck:
             w = np.asarray(ckpt["state"].z).reshape(job.chains, -1)
             near = _near_chains(prob, to_latent, w, job.seed)
-            if near.startswith(NO_FAILURE_NEAR) and int(job.setting("divergence_replays")):
+            if near.startswith(NO_FAILURE_NEAR) and replays:
                 # no wall: where the chains' own trajectories break down says more
                 located = locate_divergences(
                     prob, obj, ckpt, w[:, None], {
                         "diverging": np.ones((job.chains, 1), bool),
                         "num_steps": np.asarray(ckpt["state"].num_steps).reshape(-1, 1)},
-                    int(job.setting("divergence_replays")), job.seed)
+                    replays, job.seed)
                 near += f"; replayed from the chains: {located['line']}"
             shutil.rmtree(partial)  # nothing half-written is left behind
             raise UserError(f"{job.path}: NUTS is stuck, no posterior returned: {stuck}; "
@@ -808,17 +809,16 @@ def run_job(job: Job, progress: bool = True) -> Path:
     sampling_s = ckpt["elapsed"]
     extra = {k: np.concatenate([s[k] for s in ckpt["extra"]], axis=1)
              for k in ckpt["extra"][0]}
+    drawn = np.concatenate(ckpt["samples"], axis=1)
     located = None
-    if extra["diverging"].any() and int(job.setting("divergence_replays")) > 0:
+    if extra["diverging"].any() and replays > 0:
         if progress:
             print(f"[{job.name}] {int(extra['diverging'].sum())} divergent transitions: "
-                  f"replaying some to find where ({job.setting('divergence_replays')} "
-                  "gradients at most)", flush=True)
-        located = locate_divergences(prob, obj, ckpt, np.concatenate(ckpt["samples"], axis=1),
-                                     extra, int(job.setting("divergence_replays")), job.seed)
+                  f"replaying some to find where ({replays} gradients at most)", flush=True)
+        located = locate_divergences(prob, obj, ckpt, drawn, extra, replays, job.seed)
         if progress:
             print(f"[{job.name}] {located['line']}", flush=True)
-    samples = to_latent(np.concatenate(ckpt["samples"], axis=1), np)
+    samples = to_latent(drawn, np)
     # fixed after the warmup: one value per chain, kept per draw as ArviZ expects
     step = np.asarray(ckpt["state"].adapt_state.step_size, float).ravel()
     extra["step_size"] = np.broadcast_to(step[:, None], extra["diverging"].shape).copy()

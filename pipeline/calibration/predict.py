@@ -52,7 +52,7 @@ def predictive(prob, posterior, tests, draws: int = 200, seed: int = 0,
     """
     from scipy.special import logsumexp
 
-    from models.likelihood import CHANNELS, OBSERVED, held_curves, noise_levels, pointwise_loglik
+    from models.likelihood import CHANNELS, OBSERVED, held_curves, loglik_by_channel, noise_sd
     from pipeline.calibration.infer import scene_of_test, simulate_draws
 
     rng = np.random.default_rng(seed)
@@ -85,10 +85,11 @@ def predictive(prob, posterior, tests, draws: int = 200, seed: int = 0,
                "e_data": r["e"].to_numpy() if "e" in r else None}
         data = {c: r[CHANNELS[c].column].to_numpy() for c in chans}
         means = {c: np.asarray(values[c]) for c in chans}
-        level = noise_levels(prob.spec, t.kind, {CHANNELS[c].column: data[c] for c in chans})
-        sig = {c: flat(CHANNELS[c].sigma) * float(level[c]) for c in chans}
-        ll = sum(np.sum(np.where(np.asarray(valid), np.asarray(pointwise_loglik(
-            prob.spec, means[c], sig[c][:, None], data[c])), 0.0), axis=1) for c in chans)
+        columns = {CHANNELS[c].column: data[c] for c in chans}
+        sigma = {CHANNELS[c].sigma: flat(CHANNELS[c].sigma) for c in chans}
+        sig = noise_sd(prob.spec, t.kind, columns, sigma)
+        ll = sum(np.sum(np.where(np.asarray(valid), v, 0.0), axis=1) for v in
+                 loglik_by_channel(prob.spec, t.kind, columns, means, sigma).values())
         row["lpd"] = float(logsumexp(np.where(good, ll, -np.inf)) - np.log(len(good)))
         out.append(_summarise(row, chans, data, means, sig, good, rng))
     return out

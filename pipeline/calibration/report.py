@@ -96,8 +96,8 @@ def build_datatree(prob, samples: dict, extra: dict, key):
         constrain,
         loglik_by_channel,
         model_values,
-        noise_levels,
         noise_names,
+        noise_sd,
     )
 
     spec = prob.spec
@@ -125,16 +125,15 @@ def build_datatree(prob, samples: dict, extra: dict, key):
         mean = {c: np.asarray(means[c])[:, row] for c in OBSERVED[t.kind]}
         fitted_curves[t.name] = (mean, valid)
         lls = loglik_by_channel(spec, t.kind, prob.data[i], mean, vals)
-        level = noise_levels(spec, t.kind, prob.data[i])
+        sd = noise_sd(spec, t.kind, prob.data[i], vals)
         for j, c in enumerate(OBSERVED[t.kind]):
-            ch = CHANNELS[c]
-            sig = np.asarray(vals[ch.sigma])[:, None] * float(level[c])
+            sig = sd[c][:, None]
             site = f"{c}_{i}"
             dims[site] = [f"point_{i}"]
             groups_ll[site] = shape(np.where(valid, lls[c], -np.inf))
             noise = np.asarray(jax.random.normal(keys[4 * i + j], mean[c].shape)) * sig
             groups_pp[site] = shape(np.where(valid, mean[c] + noise, np.nan))
-            groups_obs[site] = np.asarray(prob.data[i][ch.column])
+            groups_obs[site] = np.asarray(prob.data[i][CHANNELS[c].column])
     stats = {"diverging": extra["diverging"], "energy": extra["energy"],
              "n_steps": extra["num_steps"], "failed_solves": shape(failed)}
     if "step_size" in extra:  # ArviZ's name for the sampler's (adapted) step size
