@@ -12,6 +12,7 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `gamma1` with `eta1` free | `log(gamma1/eta1)` (so `Lambda` moves with `lambda` alone) |
 | `B0` with `alpha` free | `log K`, `K = B0 (1-alpha)^(2+n_D)` (`5/2` for the seed's energy) |
 | `alpha1` | `alpha1` itself (`log alpha1` in `critical`, `lode`, `hardening`, where it is > 0) |
+| `xi` in `hardening_nD_stable` | `log(m)`, `m = sqrt(xi/n_D)/x_c - 1 > 0`: the convexity edge's margin above the steady shear state (`critical_margin`) |
 | `rho_cp` (GSH) | `log(rho_cp - max rho0)`, above every test's initial density |
 | `rho_lp` (GSH) | `log(min rho0 - rho_lp)`, below every test's initial density |
 | a variant's own (`k_c`, `kappa`, ...) | the coordinate it registers (`log`; `logit` in (0, 1)) |
@@ -92,6 +93,7 @@ from .integrate import SolverConfig, default_solver, simulate
 from .params import Params
 from .scenes import Scene
 from .status import Status
+from .variants.friction import steady_shear_ratio
 
 RATIO_OF = {"lambda1": "lambda", "zeta1": "eta1", "gamma1": "eta1"}
 PACKING = {"rho_cp": "above:rho0", "rho_lp": "below:rho0"}  # GSH's packing densities
@@ -133,6 +135,23 @@ def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:
     return "log"
 
 
+def critical_margin(xi, n_D, lambda_, alpha, eta1, gamma1):
+    """`m = sqrt(xi/n_D)/x_c - 1`: how far the energy's convexity edge `u_s/Delta =
+    sqrt(xi/n_D)` (`models.energy.w1_of_invariants`) lies beyond the steady shear state
+    `x_c = (1-alpha)/(lambda Delta_r f)` of the variants with `friction`'s relaxation
+    (`models.variants.friction.steady_shear_ratio`). `m > 0`: a critical state that the
+    energy carries elastically; `m <= 0`: every long enough shear ends at the yield edge."""
+    return (xi / n_D) ** 0.5 / steady_shear_ratio(lambda_, alpha, eta1, gamma1) - 1.0
+
+
+def xi_of_margin(m, n_D, lambda_, alpha, eta1, gamma1):
+    """The inverse of `critical_margin` in `xi`: `xi = n_D (x_c (1 + m))^2`."""
+    return n_D * (steady_shear_ratio(lambda_, alpha, eta1, gamma1) * (1.0 + m)) ** 2
+
+
+_MARGIN_OF = ("n_D", "lambda", "alpha", "eta1", "gamma1")  # what x_c and the edge read
+
+
 def packing_gap(name: str, value: float, rho0_range: tuple[float, float] | None) -> float:
     """How far `rho_cp` lies above the densest test (`rho_lp` below the loosest), the
     quantity whose log is sampled; `ValueError` naming the limit where it is not positive."""
@@ -164,6 +183,16 @@ def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
         return float(np.log(x / (1 - x)))
     if c.startswith("excess:"):
         return float(np.log(value / values[c.split(":")[1]] - 1))
+    if c == "margin":
+        m = critical_margin(value, *(values[n] for n in _MARGIN_OF))
+        if not m > 0:
+            x_c = steady_shear_ratio(*(values[n] for n in _MARGIN_OF[1:]))
+            raise ValueError(
+                f"{name} = {value:g} puts the energy's convexity edge u_s/Delta = "
+                f"sqrt(xi/n_D) = {(value / values['n_D']) ** 0.5:.3g} at or below the "
+                f"steady shear state (1-alpha)/(lambda Delta_r f) = {x_c:.3g}: raise xi or "
+                "lambda")
+        return float(np.log(m))
     if c == "logit1m":
         return float(np.log((1 - value) / value))
     if c == "identity":
@@ -255,9 +284,12 @@ def default_priors(free: Sequence[str], values: dict[str, float],
 def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[str, jax.Array]:
     """Sampling coordinates -> canonical values (ratios resolved after their reference)."""
     out: dict[str, jax.Array] = {}
-    dependent = lambda n: coordinate(n, spec.free, spec.model).startswith(  # noqa: E731
-        ("ratio", "K", "fraction", "excess"))
-    for name in sorted(spec.free, key=dependent):
+
+    def level(n: str) -> int:  # a coordinate after those it reads
+        c = coordinate(n, spec.free, spec.model)
+        return 2 if c == "margin" else int(c.startswith(("ratio", "K", "fraction", "excess")))
+
+    for name in sorted(spec.free, key=level):
         c = coordinate(name, spec.free, spec.model)
         x = z[name]
         if c == PACKING["rho_cp"]:
@@ -268,6 +300,10 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
             out[name] = out[c.split(":")[1]] * jax.nn.sigmoid(x)
         elif c.startswith("excess:"):
             out[name] = out[c.split(":")[1]] * (1.0 + jnp.exp(x))
+        elif c == "margin":
+            got = [out.get(n, getattr(base, "lambda_" if n == "lambda" else n))
+                   for n in _MARGIN_OF]
+            out[name] = xi_of_margin(jnp.exp(x), *got)
         elif c == "logit1m":
             out[name] = 1.0 - jax.nn.sigmoid(x)
         elif c == "identity":

@@ -252,7 +252,8 @@ def _parameter_rows(model: str = "seed", own: dict | None = None) -> list[str]:
 
     names = {"log": "log x", "logit1m": "logit(1 - alpha)", "identity": "x",
              "logit": "logit x", "above:rho0": "log(x - max rho0)",
-             "below:rho0": "log(min rho0 - x)"}
+             "below:rho0": "log(min rho0 - x)",
+             "margin": "log(sqrt(xi/n_D)/x_c - 1)"}
     rows = []
     specs = registry(model) if own is None else own
     for n, s in specs.items():

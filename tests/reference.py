@@ -78,7 +78,8 @@ def variant_coefficients(u_r, u_a, rho, P, variant):
     g = 1 + P["kappa"] * s if variant.startswith("lode") else 1.0
     if variant == "lode":
         return a1, lam * g, lam1
-    assert variant in ("hardening", "hardening_nD") or variant.startswith("lode_"), variant
+    assert variant in ("hardening", "hardening_nD", "hardening_nD_stable") \
+        or variant.startswith("lode_"), variant
     if variant == "lode_volume":  # the Lode factor divides 1/tau1
         lam1 = lam1 / g
     if variant == "lode_dilatancy":  # the Lode factor on the dilatancy too

@@ -203,7 +203,7 @@ def test_hardening_shear_law_closed_form(model, kappa, sign):
     `x' = g u_s/u_c`, `g = 1 + kappa s`, `s = -1` in compression and `+1` in extension
     [derived in models/variants/hardening.py, lode_hardening.py]; `c_h = 0` is
     `critical` (`lode`)."""
-    from models.variants.hardening import steady_shear_ratio
+    from models.variants.hardening import shear_over_steady
 
     rng = np.random.default_rng(5)
     g = 1.0 - sign * kappa  # sign +1: compression (u* ~ (1, 1, -2) with u_a most negative)
@@ -213,7 +213,7 @@ def test_hardening_shear_law_closed_form(model, kappa, sign):
         terms = _terms(model, **REDUCED)
         for x_want in rng.uniform(0.05, 1.5, 8):
             u, v = _steady_shear(p, rng.uniform(1e-3, 4e-3), sign, 1.0 / x_want)
-            assert float(steady_shear_ratio(u, p)) == pytest.approx(x_want, rel=1e-9)
+            assert float(shear_over_steady(u, p)) == pytest.approx(x_want, rel=1e-9)
             n = np.asarray(v) / 1e-5  # v_ll = 0, v_s = 1e-5
             T_g = float(models.transport.Tg_stationary(v, p))
             du = rates.elastic_strain_rate(u, v, 1500.0, T_g, p, terms)

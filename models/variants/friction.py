@@ -32,6 +32,14 @@ from .base import Variant, alpha1_terms
 DELTA_FLOOR = 1.0e-9  # keeps the coefficients finite where grains lose contact
 
 
+def steady_shear_ratio(lambda_: ArrayLike, alpha: ArrayLike, eta1: ArrayLike,
+                       gamma1: ArrayLike) -> ArrayLike:
+    """`u_s/Delta = (1-alpha)/(lambda Delta_r f)`, `f = sqrt(eta1/gamma1)`: the elastic
+    shear strain per unit compression in steady shear (this module's docstring), the
+    same at every pressure and density. Plain arithmetic, for arrays and floats alike."""
+    return (1.0 - alpha) / (lambda_ * DELTA_REF * (eta1 / gamma1) ** 0.5)
+
+
 def pressure_scale(u: Array) -> Array:
     """`Delta_r/Delta` of a principal elastic strain."""
     return DELTA_REF / jnp.maximum(-jnp.sum(u), DELTA_FLOOR)

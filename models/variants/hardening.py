@@ -25,11 +25,12 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
+from ..energy import DELTA_REF
 from ..params import Params, ParamSpec
 from .base import Variant, deviator
 from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, strain_rate, stress
 from .critical import PARAMS as CRITICAL_PARAMS
-from .friction import pressure_scale, scaled_relaxation
+from .friction import pressure_scale, scaled_relaxation, steady_shear_ratio
 
 C_H = ParamSpec("c_h", "-", 0.0, float("inf"), 3.0,
                 "slowing of the shear relaxation near steady state, 1/tau ~ (1 + c_h)/(1 + c_h "
@@ -39,12 +40,12 @@ PARAMS = (*CRITICAL_PARAMS, C_H)
 _US_FLOOR = 1e-12  # keeps d u_s/d u finite at isotropic states (u_s ~ 1e-4 in shear)
 
 
-def steady_shear_ratio(u: Array, p: Params) -> Array:
+def shear_over_steady(u: Array, p: Params) -> Array:
     """`x = u_s/u_c`: the elastic shear strain over its steady value at this `Delta`."""
     dev = deviator(u)
     u_s = jnp.sqrt(jnp.sum(dev * dev) + _US_FLOOR**2)
-    f = jnp.sqrt(p.eta1 / p.gamma1)
-    u_c = (1.0 - p.alpha) / (p.lambda_ * f * pressure_scale(u))
+    u_c = steady_shear_ratio(p.lambda_, p.alpha, p.eta1, p.gamma1) * DELTA_REF \
+        / pressure_scale(u)
     return u_s / u_c
 
 
@@ -55,7 +56,7 @@ def slowing(x: ArrayLike, p: Params) -> Array:
 
 
 def relaxation(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params) -> tuple[Array, Array]:
-    return scaled_relaxation(u, T_g, p, slowing(steady_shear_ratio(u, p), p))
+    return scaled_relaxation(u, T_g, p, slowing(shear_over_steady(u, p), p))
 
 
 VARIANT = Variant(

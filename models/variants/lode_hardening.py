@@ -29,7 +29,7 @@ from .base import Variant
 from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, strain_rate, stress
 from .critical import PARAMS as CRITICAL_PARAMS
 from .friction import scaled_relaxation
-from .hardening import C_H, slowing, steady_shear_ratio
+from .hardening import C_H, slowing, shear_over_steady
 from .lode import KAPPA, lode_factor
 
 PARAMS = (*CRITICAL_PARAMS, KAPPA, C_H)
@@ -37,7 +37,7 @@ PARAMS = (*CRITICAL_PARAMS, KAPPA, C_H)
 
 def relaxation(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params) -> tuple[Array, Array]:
     g = lode_factor(u, p)
-    return scaled_relaxation(u, T_g, p, g * slowing(g * steady_shear_ratio(u, p), p))
+    return scaled_relaxation(u, T_g, p, g * slowing(g * shear_over_steady(u, p), p))
 
 
 VARIANT = Variant(

@@ -102,7 +102,12 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # TMD2 or TMD7 yields just before its last point
           # (reports/kfs/run_joint_hardening_nD_reject.log, 39 min); with the late hold
           # instead (YIELD), worse (run_joint_hardening_nD_late_hold.log, 43 min)
-          "kfs-joint-hardening_nD": {"warmup": 400, "samples": 800, "target_accept": 0.99}}
+          "kfs-joint-hardening_nD": {"warmup": 400, "samples": 800, "target_accept": 0.99},
+          # hardening_nD with its critical state inside the convex region, which removes
+          # the yielding region of the draws above (models/variants/hardening_nd_stable.py):
+          # the same settings, every yield held (the default)
+          "kfs-joint-hardening_nD_stable": {"warmup": 400, "samples": 800,
+                                            "target_accept": 0.99}}
 # jobs whose curves that yield are not always held as ideally plastic. In the joint
 # hardening_nD posterior the hold made a second mode, the three loosest drained tests held at
 # the yield edge from their points 21-25 of 30 on (reports/kfs/modes_joint_hardening_nD.log);
