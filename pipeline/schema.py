@@ -27,6 +27,9 @@ REQUIRED = object()  # the default of a key that must be given
 # the variants whose physics fixes alpha1's sign (models/variants/base.py)
 _LOG_ALPHA1 = ", ".join(f"`{n}`" for n, v in VARIANTS.items()
                         if v.coordinates.get("alpha1") == "log")
+# the variants that keep their critical state inside the energy's convex region
+_MARGIN_XI = ", ".join(f"`{n}`" for n, v in VARIANTS.items()
+                       if v.coordinates.get("xi") == "margin")
 
 
 @dataclass(frozen=True)
@@ -142,7 +145,10 @@ JOB: dict[str, tuple[Key, ...]] = {
             "parameters) a scale of 1 is a factor e = 2.7 either way; `alpha1` is sampled as "
             f"itself (as `log alpha1` in {_LOG_ALPHA1}); "
             "`lambda1`, `zeta1`, `gamma1` as logs of their ratio to `lambda`/`eta1` "
-            "when that one is free; `B0` as log K with `alpha` free"),
+            "when that one is free; `B0` as log K with `alpha` free; `xi` in "
+            f"{_MARGIN_XI} as `log m`, the margin `m = sqrt(xi/n_D)/x_c - 1` of the "
+            "energy's convexity edge above the steady shear state (a centre with `m <= 0` "
+            "is refused)"),
     ),
     "sampler": (
         Key("chains", "integer", 2, "NUTS chains (one per CPU core under `gsh`)"),

@@ -291,6 +291,47 @@ def test_alpha1_is_sampled_in_log_where_it_is_a_dilatancy(model):
         assert float(v["alpha1"]) > 0.0
 
 
+def test_xi_sampled_as_a_margin_keeps_the_convexity_edge_beyond_the_steady_shear_state():
+    """`hardening_nD_stable`: any latent `z` maps to the `xi` whose edge `sqrt(xi/n_D)` lies
+    `exp(z)` beyond `x_c = (1-alpha)/(lambda Delta_r sqrt(eta1/gamma1))` (written out here),
+    with `lambda`, `n_D` free or read from the fixed values; the prior centre maps back to
+    itself, and a centre at or below the steady state is refused naming `xi`."""
+    from models import families
+    from models.likelihood import ModelSpec, Prior, constrain, coordinate, to_coordinate
+
+    model = "hardening_nD_stable"
+    free = ("xi", "lambda", "n_D")
+    assert coordinate("xi", free, model) == "margin"
+    assert coordinate("xi", free, "hardening_nD") == "log"
+    base = families.make(model, {"n_D": 1.7, "lambda": 140.0, "xi": 2.5, "eta1": 2.0e6})
+    values = base.to_dict()
+    f = np.sqrt(2.0e6 / 1.0e6)
+
+    def x_c(lam):
+        return (1.0 - 0.78) / (lam * 2e-3 * f)
+
+    spec = ModelSpec(free=free, priors={n: Prior(0.0, 1.0) for n in free}, model=model)
+    z0 = {n: jnp.asarray(to_coordinate(n, values[n], free, values, model)) for n in free}
+    assert float(z0["xi"]) == pytest.approx(np.log(np.sqrt(2.5 / 1.7) / x_c(140.0) - 1),
+                                            rel=1e-12)
+    assert float(constrain(spec, z0, base)["xi"]) == pytest.approx(2.5, rel=1e-12)
+    for lam, n_D in ((50.0, 0.4), (300.0, 2.5)):
+        for z in (-20.0, -3.0, 0.0, 2.0):
+            zz = {"xi": jnp.asarray(z),
+                  "lambda": jnp.asarray(to_coordinate("lambda", lam, free, values, model)),
+                  "n_D": jnp.asarray(to_coordinate("n_D", n_D, free, values, model))}
+            xi = float(constrain(spec, zz, base)["xi"])
+            assert np.sqrt(xi / n_D) > x_c(lam)
+            if z > -5:
+                assert np.sqrt(xi / n_D) / x_c(lam) - 1 == pytest.approx(np.exp(z), rel=1e-10)
+    alone = ModelSpec(free=("xi",), priors={"xi": Prior(0.0, 1.0)}, model=model)
+    xi = float(constrain(alone, {"xi": jnp.asarray(0.0)}, base)["xi"])
+    assert np.sqrt(xi / 1.7) == pytest.approx(2.0 * x_c(140.0), rel=1e-12)
+    with pytest.raises(ValueError, match=r"^xi = 0.3 puts the energy's convexity edge u_s/"
+                                         r"Delta = sqrt\(xi/n_D\) = 0.42 at or below"):
+        to_coordinate("xi", 0.3, free, values, model)
+
+
 def test_a_prior_centre_outside_a_log_coordinate_is_named_in_one_line(tmp_path):
     from pipeline.calibration.infer import build_problem
     from pipeline.calibration.job import load_job

@@ -20,7 +20,8 @@ NEW = ("friction", "critical", "lode", "hardening", "lode_hardening", "lode_dila
 # energy's exponent away from the seed's 1/2 where a variant frees it (1 for lode_saturation's
 # dense drained test: q/p <= sqrt(3/(2 xi n_D)) is 0.77 at 1.5, which it passes)
 VALUES = {"alpha1": 12.0}
-MODEL_VALUES = {"hardening_nD": {"n_D": 1.5}, "lode_saturation_nD": {"n_D": 1.0}}
+MODEL_VALUES = {"hardening_nD": {"n_D": 1.5}, "lode_saturation_nD": {"n_D": 1.0},
+                "hardening_nD_stable": {"n_D": 1.5}}
 REDUCED = dict(Tg="stationary", P_T=False, viscous=False)
 
 
@@ -240,6 +241,35 @@ def test_hardening_keeps_the_critical_state_reached_later():
         ratio_h, eps_h = run("hardening", e0, c_h=3.0)
         assert ratio_h == pytest.approx(ratio_c, rel=0.03)
         assert eps_h > 1.5 * eps_c
+
+
+def test_a_critical_state_inside_the_convex_region_is_reached_without_yield():
+    """[derived, models/variants/hardening_nd_stable.py] Drained shear to `eps_a = 0.5` ends
+    OK when the convexity edge `sqrt(xi/n_D)` lies 3 % beyond the steady `u_s/Delta = x_c =
+    (1-alpha)/(lambda Delta_r f)` (written out here), loose at 100 kPa and dense at 300 kPa;
+    3 % short of it, both yield, the loose one first. Values near the joint KFS posterior
+    of `hardening_nD` (reports/kfs/kfs-joint-hardening_nD), where the margin's 5 % quantile
+    is 0.05."""
+    model = "hardening_nD_stable"
+    values = {"B0": 3.0e9, "lambda": 145.0, "lambda1": 22.6, "alpha1": 88.5, "k_c": 4.4,
+              "h_c": 1.0e8, "c_h": 14.8, "n_D": 2.27}
+    x_c = (1.0 - 0.78) / (145.0 * 2e-3 * 1.0)  # alpha = 0.78, eta1 = gamma1
+    yields = []
+    for margin in (0.03, -0.03):
+        xi = 2.27 * (x_c * (1.0 + margin)) ** 2
+        p = _params(model, **values, xi=xi)
+        assert float(p.eta1) == float(p.gamma1) and float(p.alpha) == 0.78
+        for e0, p0 in ((0.97, 100.0), (0.75, 300.0)):
+            scene = models.make_scene("drained_triaxial", p0, e0, eps_a_max=0.5, n=51,
+                                      terms=_terms(model))
+            r = models.simulate(p, scene)
+            status = models.Status(int(r.status))
+            if margin > 0:
+                assert status == models.Status.OK, (e0, p0)
+            else:
+                assert status == models.Status.YIELD, (e0, p0)
+                yields.append(float(r.fail_eps_a))
+    assert 0.0 < yields[0] < yields[1] < 0.5
 
 
 @pytest.mark.parametrize("model", ["lode_hardening", "lode_dilatancy"])
