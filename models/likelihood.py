@@ -12,7 +12,7 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `gamma1` with `eta1` free | `log(gamma1/eta1)` (so `Lambda` moves with `lambda` alone) |
 | `B0` with `alpha` free | `log K`, `K = B0 (1-alpha)^(2+n_D)` (`5/2` for the seed's energy) |
 | `alpha1` | `alpha1` itself (`log alpha1` in `critical`, `lode`, `hardening`, where it is > 0) |
-| `xi` in `hardening_nD_stable` | `log(m)`, `m = sqrt(xi/n_D)/x_c - 1 > 0`: the convexity edge's margin above the steady shear state (`critical_margin`) |
+| `xi` in `hardening_nD_stable` | `log(m)`, `m = sqrt(xi/n_D)/x_c - 1 > 0` (`critical_margin`) |
 | `rho_cp` (GSH) | `log(rho_cp - max rho0)`, above every test's initial density |
 | `rho_lp` (GSH) | `log(min rho0 - rho_lp)`, below every test's initial density |
 | a variant's own (`k_c`, `kappa`, ...) | the coordinate it registers (`log`; `logit` in (0, 1)) |
@@ -29,6 +29,10 @@ homogeneous of degree `2 + n_D` in `u` (5/2 for the seed's `n_D = 1/2`), so scal
 `1-alpha` by `c` and `B0` by `c^(-2-n_D)`
 leaves every curve unchanged (tests/test_facts.py). With both free, `1-alpha` is then
 prior-only, and the report says so.
+
+`m` is the margin of the energy's convexity edge `u_s/Delta = sqrt(xi/n_D)` above the
+variant's steady shear ratio `x_c`: with `m > 0` by construction a critical state lies
+inside the convex region.
 
 Each prior is Normal in its coordinate: `loc` at the registry default (or the job's
 value), `scale` 1 (a factor e) unless the job sets one. Each test has its own scene

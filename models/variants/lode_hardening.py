@@ -29,7 +29,7 @@ from .base import Variant
 from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, strain_rate, stress
 from .critical import PARAMS as CRITICAL_PARAMS
 from .friction import scaled_relaxation
-from .hardening import C_H, slowing, shear_over_steady
+from .hardening import C_H, shear_over_steady, slowing
 from .lode import KAPPA, lode_factor
 
 PARAMS = (*CRITICAL_PARAMS, KAPPA, C_H)
