@@ -23,6 +23,12 @@ treatment of the curves: this variant states it, and the boundary of the paramet
 becomes the coordinate's `m -> 0` (`log m -> -inf`), not a cliff in the likelihood. The
 prior is Normal in `log m`, centred where the job's prior centres of `xi`, `n_D`,
 `lambda` put it (0.89 at the registry defaults); a centre with `m <= 0` is refused.
+
+Measured (reports/kfs, "a critical state inside the convex region"): on the joint KFS set
+the curves and whole-test LOO of `hardening_nD` (1.2 +- 5.9 apart), a posterior that
+passes where `hardening_nD`'s failed, and `m` 0.14 / 0.31 / 0.51 (5 / 50 / 95 %). In
+`log m` the prior's density vanishes towards the edge, so part of that lower tail is
+the prior's.
 """
 
 from __future__ import annotations

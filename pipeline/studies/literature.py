@@ -105,7 +105,8 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           "kfs-joint-hardening_nD": {"warmup": 400, "samples": 800, "target_accept": 0.99},
           # hardening_nD with its critical state inside the convex region, which removes
           # the yielding region of the draws above (models/variants/hardening_nd_stable.py):
-          # the same settings with more draws (ESS 192 in 2 x 800 there), every yield held
+          # the same settings with more draws (ESS 192 in 2 x 800 there), every yield held;
+          # passes (r-hat 1.0037, ESS 411, no divergences; 83 min alone on 2 cores)
           "kfs-joint-hardening_nD_stable": {"warmup": 400, "samples": 1200,
                                             "target_accept": 0.99}}
 # jobs whose curves that yield are not always held as ideally plastic. In the joint
