@@ -26,9 +26,8 @@ prior is Normal in `log m`, centred where the job's prior centres of `xi`, `n_D`
 
 Measured (reports/kfs, "a critical state inside the convex region"): on the joint KFS set
 the curves and whole-test LOO of `hardening_nD` (1.2 +- 5.9 apart), a posterior that
-passes where `hardening_nD`'s failed, and `m` 0.14 / 0.31 / 0.51 (5 / 50 / 95 %). In
-`log m` the prior's density vanishes towards the edge, so part of that lower tail is
-the prior's.
+passes where `hardening_nD`'s failed, and `m` 0.14 / 0.31 / 0.51 (5 / 50 / 95 %). Below
+about 0.15 the data are silent and the prior decides (scripts/kfs_margin_prior.py).
 """
 
 from __future__ import annotations
