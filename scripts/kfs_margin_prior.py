@@ -30,11 +30,19 @@ sys.path.insert(0, str(ROOT))
 K_RELIABLE = 0.7  # Pareto k above which importance sampling is not trusted (Vehtari et al.)
 
 
-def weighted_quantiles(x: np.ndarray, log_w: np.ndarray, qs: tuple[float, ...]) -> list:
+def reweighted_quantiles(x: np.ndarray, log_ratio: np.ndarray,
+                         qs: tuple[float, ...]) -> tuple[list[float], float]:
+    """Quantiles `qs` of draws `x` reweighted by the density ratio `exp(log_ratio)` (new
+    prior over the run's), Pareto-smoothed, and the Pareto k of the weights."""
+    from arviz_stats.base import array_stats
+
+    # psislw smooths the weights exp(-ary) of leave-one-out: it is given -log ratio
+    lw, k = array_stats.psislw(-np.asarray(log_ratio, float), axis=-1)
+    lw = np.asarray(lw)
     order = np.argsort(x)
-    w = np.exp(log_w[order] - log_w.max())
+    w = np.exp(lw[order] - lw.max())
     cdf = np.cumsum(w) / w.sum()
-    return [float(x[order][np.searchsorted(cdf, q)]) for q in qs]
+    return [float(x[order][min(np.searchsorted(cdf, q), x.size - 1)]) for q in qs], float(k)
 
 
 def main() -> None:
@@ -46,7 +54,6 @@ def main() -> None:
     args = ap.parse_args()
 
     import arviz as az
-    from arviz_stats.base import array_stats
 
     from models.likelihood import critical_margin
     from pipeline.calibration.infer import build_problem
@@ -84,11 +91,9 @@ def main() -> None:
     print(f"  the run's prior, Normal(log m; {run.loc:.3g}, {run.scale:g}): "
           + " / ".join(f"{v:.3g}" for v in np.quantile(m, qs)))
     for name, log_p in others.items():
-        # psislw smooths the weights exp(-ary) of leave-one-out: it is given -log ratio
-        lw, k = array_stats.psislw(-(log_p - log_run), axis=-1)
-        q = " / ".join(f"{v:.3g}" for v in weighted_quantiles(m, np.asarray(lw), qs))
-        note = "" if float(k) <= K_RELIABLE else " (not reliable: k > 0.7)"
-        print(f"  {name}: {q}; Pareto k {float(k):.2f}{note}")
+        q, k = reweighted_quantiles(m, log_p - log_run, qs)
+        note = "" if k <= K_RELIABLE else " (not reliable: k > 0.7)"
+        print(f"  {name}: {' / '.join(f'{v:.3g}' for v in q)}; Pareto k {k:.2f}{note}")
 
 
 if __name__ == "__main__":
