@@ -305,8 +305,7 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
         elif c.startswith("excess:"):
             out[name] = out[c.split(":")[1]] * (1.0 + jnp.exp(x))
         elif c == "margin":
-            got = [out.get(n, getattr(base, "lambda_" if n == "lambda" else n))
-                   for n in _MARGIN_OF]
+            got = [out.get(n, base.value(n)) for n in _MARGIN_OF]
             out[name] = xi_of_margin(jnp.exp(x), *got)
         elif c == "logit1m":
             out[name] = 1.0 - jax.nn.sigmoid(x)

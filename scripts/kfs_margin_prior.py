@@ -67,8 +67,7 @@ def main() -> None:
     def value(name: str) -> np.ndarray:
         if name in post:
             return np.asarray(post[name].values, float).ravel()
-        return np.full(post.sizes["chain"] * post.sizes["draw"],
-                       float(getattr(base, "lambda_" if name == "lambda" else name)))
+        return np.full(post.sizes["chain"] * post.sizes["draw"], float(base.value(name)))
 
     xi, n_D, lam = value("xi"), value("n_D"), value("lambda")
     m = critical_margin(xi, n_D, lam, value("alpha"), value("eta1"), value("gamma1"))
