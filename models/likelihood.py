@@ -12,7 +12,7 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `gamma1` with `eta1` free | `log(gamma1/eta1)` (so `Lambda` moves with `lambda` alone) |
 | `B0` with `alpha` free | `log K`, `K = B0 (1-alpha)^(2+n_D)` (`5/2` for the seed's energy) |
 | `alpha1` | `alpha1` itself (`log alpha1` in `critical`, `lode`, `hardening`, where it is > 0) |
-| `xi` in `hardening_nD_stable` | `log(m)`, `m = sqrt(xi/n_D)/x_c - 1 > 0` (`critical_margin`) |
+| `xi` in the `*_nD_stable` variants | `log m`, `m = sqrt(xi/n_D)/x_c - 1 > 0` (`critical_margin`) |
 | `rho_cp` (GSH) | `log(rho_cp - max rho0)`, above every test's initial density |
 | `rho_lp` (GSH) | `log(min rho0 - rho_lp)`, below every test's initial density |
 | a variant's own (`k_c`, `kappa`, ...) | the coordinate it registers (`log`; `logit` in (0, 1)) |
@@ -31,8 +31,9 @@ leaves every curve unchanged (tests/test_facts.py). With both free, `1-alpha` is
 prior-only, and the report says so.
 
 `m` is the margin of the energy's convexity edge `u_s/Delta = sqrt(xi/n_D)` above the
-variant's steady shear ratio `x_c`: with `m > 0` by construction a critical state lies
-inside the convex region.
+variant's steady shear ratio of compression `x_c` (the largest over Lode angles where a
+Lode factor weakens extension): with `m > 0` by construction a critical state lies inside
+the convex region.
 
 Each prior is Normal in its coordinate: `loc` at the registry default (or the job's
 value), `scale` 1 (a factor e) unless the job sets one. Each test has its own scene
@@ -83,7 +84,7 @@ the wall into the typical set rather than out of it (reports/kfs/README.md).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import jax
@@ -91,6 +92,7 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro
 import numpyro.distributions as dist
+from jax.typing import ArrayLike
 
 from .families import coordinates, is_hypoplastic, own_specs, registry
 from .integrate import SolverConfig, default_solver, simulate
@@ -139,21 +141,38 @@ def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:
     return "log"
 
 
-def critical_margin(xi, n_D, lambda_, alpha, eta1, gamma1):
+def steady_compression_ratio(lambda_, alpha, eta1, gamma1, kappa=0.0):
+    """`x_c = (1-alpha)/(lambda Delta_r f (1-kappa))`: the largest steady `u_s/Delta` of
+    shear at any Lode angle, reached in triaxial compression. `(1-alpha)/(lambda Delta_r
+    f)` is `friction`'s (`models.variants.friction.steady_shear_ratio`, `hardening`'s
+    slowing is 1 there); a Lode factor `g = 1 + kappa s` on `1/tau` divides it by `g`,
+    `1 - kappa` in compression (`models.variants.lode_hardening`); `kappa = 0` without one."""
+    return steady_shear_ratio(lambda_, alpha, eta1, gamma1) / (1.0 - kappa)
+
+
+def critical_margin(xi, n_D, lambda_, alpha, eta1, gamma1, kappa=0.0):
     """`m = sqrt(xi/n_D)/x_c - 1`: how far the energy's convexity edge `u_s/Delta =
-    sqrt(xi/n_D)` (`models.energy.w1_of_invariants`) lies beyond the steady shear state
-    `x_c = (1-alpha)/(lambda Delta_r f)` of the variants with `friction`'s relaxation
-    (`models.variants.friction.steady_shear_ratio`). `m > 0`: a critical state that the
-    energy carries elastically; `m <= 0`: every long enough shear ends at the yield edge."""
-    return (xi / n_D) ** 0.5 / steady_shear_ratio(lambda_, alpha, eta1, gamma1) - 1.0
+    sqrt(xi/n_D)` (`models.energy.w1_of_invariants`, blind to the Lode angle) lies beyond
+    the steady shear state `x_c` of compression (`steady_compression_ratio`). `m > 0`: a
+    critical state that the energy carries elastically at every Lode angle; `m <= 0`:
+    every long enough compression ends at the yield edge."""
+    x_c = steady_compression_ratio(lambda_, alpha, eta1, gamma1, kappa)
+    return (xi / n_D) ** 0.5 / x_c - 1.0
 
 
-def xi_of_margin(m, n_D, lambda_, alpha, eta1, gamma1):
+def xi_of_margin(m, n_D, lambda_, alpha, eta1, gamma1, kappa=0.0):
     """The inverse of `critical_margin` in `xi`: `xi = n_D (x_c (1 + m))^2`."""
-    return n_D * (steady_shear_ratio(lambda_, alpha, eta1, gamma1) * (1.0 + m)) ** 2
+    return n_D * (steady_compression_ratio(lambda_, alpha, eta1, gamma1, kappa)
+                  * (1.0 + m)) ** 2
 
 
-_MARGIN_OF = ("n_D", "lambda", "alpha", "eta1", "gamma1")  # what x_c and the edge read
+_MARGIN_OF = ("n_D", "lambda", "alpha", "eta1", "gamma1", "kappa")  # what x_c, the edge read
+
+
+def margin_inputs(value: Callable[[str], ArrayLike], has: Callable[[str], bool]) -> list:
+    """`critical_margin`'s arguments after `xi`, read with `value`; `kappa` is 0 where the
+    variant has no Lode factor (`has("kappa")` false)."""
+    return [value(n) if n != "kappa" or has(n) else 0.0 for n in _MARGIN_OF]
 
 
 def packing_gap(name: str, value: float, rho0_range: tuple[float, float] | None) -> float:
@@ -188,14 +207,15 @@ def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
     if c.startswith("excess:"):
         return float(np.log(value / values[c.split(":")[1]] - 1))
     if c == "margin":
-        m = critical_margin(value, *(values[n] for n in _MARGIN_OF))
+        got = margin_inputs(values.__getitem__, values.__contains__)
+        m = critical_margin(value, *got)
         if not m > 0:
-            x_c = steady_shear_ratio(*(values[n] for n in _MARGIN_OF[1:]))
+            x_c = steady_compression_ratio(*got[1:])
             raise ValueError(
                 f"{name} = {value:g} puts the energy's convexity edge u_s/Delta = "
                 f"sqrt(xi/n_D) = {(value / values['n_D']) ** 0.5:.3g} at or below the "
-                f"steady shear state (1-alpha)/(lambda Delta_r f) = {x_c:.3g}: raise xi or "
-                "lambda")
+                "steady shear state of compression (1-alpha)/(lambda Delta_r f (1-kappa)) = "
+                f"{x_c:.3g}: raise xi or lambda")
         return float(np.log(m))
     if c == "logit1m":
         return float(np.log((1 - value) / value))
@@ -305,7 +325,8 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
         elif c.startswith("excess:"):
             out[name] = out[c.split(":")[1]] * (1.0 + jnp.exp(x))
         elif c == "margin":
-            got = [out.get(n, base.value(n)) for n in _MARGIN_OF]
+            got = margin_inputs(lambda n: out[n] if n in out else base.value(n),
+                                lambda n: n in out or n in base.extra)
             out[name] = xi_of_margin(jnp.exp(x), *got)
         elif c == "logit1m":
             out[name] = 1.0 - jax.nn.sigmoid(x)

@@ -6,8 +6,8 @@ make its transport coefficients functions of the state, one mechanism each
 (`lode_hardening` combines two), `lode_dilatancy` puts the Lode factor on the dilatancy
 too, `lode_volume` divides the volumetric relaxation by it and `lode_saturation` bounds
 the dilatancy of dense states, `hardening_nD` frees the energy's exponent of `Delta`
-(`lode_saturation_nD` on `lode_saturation`), and `hardening_nD_stable` keeps its critical
-state inside the energy's convex region;
+(`lode_saturation_nD` on `lode_saturation`), and `hardening_nD_stable` and
+`lode_saturation_nD_stable` keep their critical state inside the energy's convex region;
 each builds on an earlier one (their modules derive what
 each changes). What a variant may change is in `base`. Adding a variant is one module
 defining `VARIANT` plus one line below; the CLI, job checks, inference and reports list
@@ -28,6 +28,7 @@ from . import (
     lode_hardening,
     lode_saturation,
     lode_saturation_nd,
+    lode_saturation_nd_stable,
     lode_volume,
     seed,
 )
@@ -37,7 +38,7 @@ VARIANTS: dict[str, Variant] = {
     m.VARIANT.name: m.VARIANT
     for m in (seed, alpha1, friction, critical, lode, hardening, lode_hardening,
               lode_dilatancy, lode_saturation, lode_volume, hardening_nd, lode_saturation_nd,
-              hardening_nd_stable)
+              hardening_nd_stable, lode_saturation_nd_stable)
 }
 
 

@@ -108,7 +108,12 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # the same settings with more draws (ESS 192 in 2 x 800 there), every yield held;
           # passes (r-hat 1.0037, ESS 411, no divergences; 83 min alone on 2 cores)
           "kfs-joint-hardening_nD_stable": {"warmup": 400, "samples": 1200,
-                                            "target_accept": 0.99}}
+                                            "target_accept": 0.99},
+          # the same with lode_saturation's Lode factor and bounded dilatancy, so that the
+          # joint set is asked for extension (held out, 88 % above): the settings that
+          # passed hardening_nD_stable on the same tests
+          "kfs-joint-lode_saturation_nD_stable": {"warmup": 400, "samples": 1200,
+                                                  "target_accept": 0.99}}
 # jobs whose curves that yield are not always held as ideally plastic. In the joint
 # hardening_nD posterior the hold made a second mode, the three loosest drained tests held at
 # the yield edge from their points 21-25 of 30 on (reports/kfs/modes_joint_hardening_nD.log);

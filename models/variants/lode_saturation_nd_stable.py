@@ -1,0 +1,39 @@
+"""`lode_saturation_nD_stable`: `lode_saturation_nD` whose critical state the energy carries.
+
+Change: none in the equations; as in `hardening_nD_stable`, `xi` is sampled as the margin
+`m > 0` of the energy's convexity edge above the steady shear state,
+
+    sqrt(xi/n_D) = (1 + m) x_c,   x_c = (1-alpha)/(lambda Delta_r f (1-kappa)),
+
+(`models.likelihood.critical_margin`, coordinate `log m`). The Lode factor `g = 1 + kappa
+s` on `1/tau` moves the steady state to `u_s = u_c/g` (`lode_hardening`), the largest in
+compression (`s = -1`, `g = 1 - kappa`), while the edge `sqrt(xi/n_D)` of
+`hardening_nD`'s energy sees `u_s` alone: so the margin is taken against compression's
+steady state, and with `m > 0` no Lode angle reaches the edge.
+
+Why [measured]: `hardening_nD_stable` is the first variant to pass its diagnostics on the
+joint KFS set (reports/kfs, "a critical state inside the convex region"), but has no Lode
+factor: its held-out extension tests miss by 88 % (RMSE over peak q), where
+`lode_saturation`'s undrained fits came within 30 % for most of them. This variant puts
+the two together on the same coordinate, so that the joint set is asked for extension
+too, and the comparison with `hardening_nD_stable` (one more mechanism, `kappa` and
+`psi_s`) is by whole-test LOO on the same tests.
+
+What it keeps: `lode_saturation_nD`'s energy and rates (dissipation `>= 0`, its
+docstring); the prior is Normal in `log m`, centred where the job's prior centres of
+`xi`, `n_D`, `lambda`, `kappa` put it (0.61 at the registry defaults); a centre with `m
+<= 0` is refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from . import lode_saturation_nd
+
+VARIANT = replace(
+    lode_saturation_nd.VARIANT, name="lode_saturation_nD_stable",
+    doc="lode_saturation_nD with its critical state inside the energy's convex region: xi "
+        "sampled as the margin of the convexity edge above the steady compression state",
+    coordinates={**lode_saturation_nd.VARIANT.coordinates, "xi": "margin"},
+)
