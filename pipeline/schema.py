@@ -147,8 +147,9 @@ JOB: dict[str, tuple[Key, ...]] = {
             "`lambda1`, `zeta1`, `gamma1` as logs of their ratio to `lambda`/`eta1` "
             "when that one is free; `B0` as log K with `alpha` free; `xi` in "
             f"{_MARGIN_XI} as `log m`, the margin `m = sqrt(xi/n_D)/x_c - 1` of the "
-            "energy's convexity edge above the steady shear state (a centre with `m <= 0` "
-            "is refused)"),
+            "energy's convexity edge above the steady shear state of compression, `x_c = "
+            "(1-alpha)/(lambda Delta_r f (1-kappa))` (`kappa` 0 without a Lode factor; a "
+            "centre with `m <= 0` is refused)"),
     ),
     "sampler": (
         Key("chains", "integer", 2, "NUTS chains (one per CPU core under `gsh`)"),

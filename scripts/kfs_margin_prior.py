@@ -1,4 +1,4 @@
-"""How much of a `hardening_nD_stable` posterior's margin `m` its prior sets: the finished
+"""How much of a `*_nD_stable` posterior's margin `m` its prior sets: the finished
 run's draws reweighted (Pareto-smoothed importance sampling) to other priors on the same
 support `m > 0`, everything else unchanged:
 
@@ -9,7 +9,8 @@ support `m > 0`, everything else unchanged:
 
 The run's prior is Normal in `log m` (`models.likelihood.critical_margin`). The others:
 the same with twice the width, and the reference job's prior, Normal in `log xi`, as a
-density in `log m` (Jacobian `d log xi / d log m = 2 m/(1+m)` at fixed `n_D`, `lambda`),
+density in `log m` (Jacobian `d log xi / d log m = 2 m/(1+m)` at fixed `n_D`, `lambda`,
+`kappa`),
 cut to `m > 0`: `hardening_nD`'s prior without its yielding region. Each line gives the
 margin's 5 / 50 / 95 % quantiles under that prior and the Pareto k of the weights; with
 k > 0.7 the reweighting is not reliable (the other prior wants draws the run has few of),
@@ -55,7 +56,7 @@ def main() -> None:
 
     import arviz as az
 
-    from models.likelihood import critical_margin
+    from models.likelihood import critical_margin, margin_inputs
     from pipeline.calibration.infer import build_problem
     from pipeline.calibration.job import load_job
 
@@ -69,11 +70,11 @@ def main() -> None:
             return np.asarray(post[name].values, float).ravel()
         return np.full(post.sizes["chain"] * post.sizes["draw"], float(base.value(name)))
 
-    xi, n_D, lam = value("xi"), value("n_D"), value("lambda")
-    m = critical_margin(xi, n_D, lam, value("alpha"), value("eta1"), value("gamma1"))
+    xi = value("xi")
+    m = critical_margin(xi, *margin_inputs(value, lambda n: n in post or n in base.extra))
     if not (m > 0).all():
         raise SystemExit(f"{args.posterior}: {int((m <= 0).sum())} draws with m <= 0: "
-                         "not a hardening_nD_stable posterior")
+                         "not a posterior sampled in the margin")
     run, old = prob.spec.priors["xi"], ref.spec.priors["xi"]
 
     def normal(x, prior, widen=1.0):

@@ -332,6 +332,40 @@ def test_xi_sampled_as_a_margin_keeps_the_convexity_edge_beyond_the_steady_shear
         to_coordinate("xi", 0.3, free, values, model)
 
 
+def test_the_margin_of_a_variant_with_a_lode_factor_is_taken_against_compression():
+    """`lode_saturation_nD_stable`: the edge `sqrt(xi/n_D)` lies `exp(z)` beyond the steady
+    state of compression `x_c/(1-kappa)` (`x_c` written out here), `kappa` free or read from
+    the fixed values; `hardening_nD_stable`'s margin, without a Lode factor, is against
+    `x_c` itself."""
+    from models import families
+    from models.likelihood import ModelSpec, Prior, constrain, to_coordinate
+
+    model = "lode_saturation_nD_stable"
+    free = ("xi", "kappa", "n_D")
+    base = families.make(model, {"n_D": 1.2, "lambda": 140.0, "xi": 2.5, "kappa": 0.2})
+    values = base.to_dict()
+    x_c = (1.0 - 0.78) / (140.0 * 2e-3)  # eta1 = gamma1
+    spec = ModelSpec(free=free, priors={n: Prior(0.0, 1.0) for n in free}, model=model)
+    z0 = {n: jnp.asarray(to_coordinate(n, values[n], free, values, model)) for n in free}
+    assert float(jnp.exp(z0["xi"])) == pytest.approx(np.sqrt(2.5 / 1.2) * 0.8 / x_c - 1,
+                                                     rel=1e-12)
+    assert float(constrain(spec, z0, base)["xi"]) == pytest.approx(2.5, rel=1e-12)
+    for kappa in (0.05, 0.4):
+        for z in (-2.0, 0.0, 1.5):
+            zz = {"xi": jnp.asarray(z), "n_D": z0["n_D"],
+                  "kappa": jnp.asarray(to_coordinate("kappa", kappa, free, values, model))}
+            xi = float(constrain(spec, zz, base)["xi"])
+            assert np.sqrt(xi / 1.2) * (1 - kappa) / x_c - 1 == pytest.approx(np.exp(z),
+                                                                              rel=1e-10)
+    alone = ModelSpec(free=("xi",), priors={"xi": Prior(0.0, 1.0)}, model=model)
+    xi = float(constrain(alone, {"xi": jnp.asarray(0.0)}, base)["xi"])
+    assert np.sqrt(xi / 1.2) == pytest.approx(2.0 * x_c / 0.8, rel=1e-12)
+    other = families.make("hardening_nD_stable", {"n_D": 1.2, "lambda": 140.0})
+    alone = ModelSpec(free=("xi",), priors={"xi": Prior(0.0, 1.0)}, model="hardening_nD_stable")
+    xi = float(constrain(alone, {"xi": jnp.asarray(0.0)}, other)["xi"])
+    assert np.sqrt(xi / 1.2) == pytest.approx(2.0 * x_c, rel=1e-12)
+
+
 def test_a_prior_centre_outside_a_log_coordinate_is_named_in_one_line(tmp_path):
     from pipeline.calibration.infer import build_problem
     from pipeline.calibration.job import load_job

@@ -243,17 +243,23 @@ def test_hardening_keeps_the_critical_state_reached_later():
         assert eps_h > 1.5 * eps_c
 
 
-def test_a_critical_state_inside_the_convex_region_is_reached_without_yield():
-    """[derived, models/variants/hardening_nd_stable.py] Drained shear to `eps_a = 0.5` ends
-    OK when the convexity edge `sqrt(xi/n_D)` lies 3 % beyond the steady `u_s/Delta = x_c =
-    (1-alpha)/(lambda Delta_r f)` (written out here), loose at 100 kPa and dense at 300 kPa;
-    3 % short of it, both yield, the loose one first. Values near the joint KFS posterior
-    of `hardening_nD` (reports/kfs/kfs-joint-hardening_nD), where the margin's 5 % quantile
-    is 0.05."""
-    model = "hardening_nD_stable"
+@pytest.mark.parametrize("model, extra", [("hardening_nD_stable", {}),
+                                          ("lode_saturation_nD_stable",
+                                           {"kappa": 0.15, "psi_s": 0.3})])
+def test_a_critical_state_inside_the_convex_region_is_reached_without_yield(model, extra):
+    """[derived, models/variants/hardening_nd_stable.py, lode_saturation_nd_stable.py]
+    Drained shear to `eps_a = 0.5` ends OK when the convexity edge `sqrt(xi/n_D)` lies 3 %
+    beyond the steady `u_s/Delta` of compression, `x_c = (1-alpha)/(lambda Delta_r f
+    (1-kappa))` (written out here; `kappa` = 0 without a Lode factor), loose at 100 kPa and
+    dense at 300 kPa; 3 % short of it, both yield, the loose one first. With `kappa` = 0.15
+    an edge 3 % beyond `friction`'s `x_c` alone would lie 12 % short of compression's.
+    Values near the joint KFS posterior of `hardening_nD` (reports/kfs/kfs-joint-hardening_nD),
+    where the margin's 5 % quantile is 0.05."""
     values = {"B0": 3.0e9, "lambda": 145.0, "lambda1": 22.6, "alpha1": 88.5, "k_c": 4.4,
-              "h_c": 1.0e8, "c_h": 14.8, "n_D": 2.27}
-    x_c = (1.0 - 0.78) / (145.0 * 2e-3 * 1.0)  # alpha = 0.78, eta1 = gamma1
+              "h_c": 1.0e8, "c_h": 14.8, "n_D": 2.27, **extra}
+    # alpha = 0.78, eta1 = gamma1
+    x_c = (1.0 - 0.78) / (145.0 * 2e-3 * 1.0) / (1.0 - extra.get("kappa", 0.0))
+    terms = Terms(model=model, **energy_terms({"n_D": 2.27}))
     yields = []
     for margin in (0.03, -0.03):
         xi = 2.27 * (x_c * (1.0 + margin)) ** 2
@@ -261,7 +267,7 @@ def test_a_critical_state_inside_the_convex_region_is_reached_without_yield():
         assert float(p.eta1) == float(p.gamma1) and float(p.alpha) == 0.78
         for e0, p0 in ((0.97, 100.0), (0.75, 300.0)):
             scene = models.make_scene("drained_triaxial", p0, e0, eps_a_max=0.5, n=51,
-                                      terms=_terms(model))
+                                      terms=terms)
             r = models.simulate(p, scene)
             status = models.Status(int(r.status))
             if margin > 0:
