@@ -278,6 +278,27 @@ def test_a_critical_state_inside_the_convex_region_is_reached_without_yield(mode
     assert 0.0 < yields[0] < yields[1] < 0.5
 
 
+def test_triaxial_compression_sees_lambda_times_one_minus_kappa_only():
+    """[derived, models/variants/lode_saturation_nd_stable.py] In triaxial compression the
+    Lode measure of `u*` is -1 from the first step on, so the Lode factor is `g = 1 - kappa`
+    throughout, and `lode_hardening`'s `1/tau ~ lambda g` and `g u_s/u_c ~ lambda g u_s` read
+    `lambda (1 - kappa)` alone: two parameter sets with the same product give the same
+    drained compression curve (to 1e-5: `s` reaches -1 within its regularisation, 1e-4
+    `Delta`), one with `kappa` alone changed another. Compression tests alone (the joint
+    KFS set fits no extension test) leave `kappa` to its prior."""
+    model = "lode_hardening"
+    scene = models.make_scene("drained_triaxial", 100.0, 0.9, eps_a_max=0.2, n=21,
+                              terms=_terms(model))
+    curves = []
+    for lam, kappa in ((114.0, 0.15), (114.0 * 0.85 / 0.6, 0.4), (114.0, 0.4)):
+        r = models.simulate(_params(model, **{"lambda": lam, "kappa": kappa}), scene)
+        assert models.Status(int(r.status)) == models.Status.OK
+        curves.append(np.concatenate([np.asarray(r.q), np.asarray(r.eps_v) * 1e5]))
+    scale = np.max(np.abs(curves[0]))
+    assert np.max(np.abs(curves[1] - curves[0])) < 1e-5 * scale
+    assert np.max(np.abs(curves[2] - curves[0])) > 1e-2 * scale
+
+
 @pytest.mark.parametrize("model", ["lode_hardening", "lode_dilatancy"])
 def test_steady_dilatancy_and_direction(model):
     """At the steady shear strain `u_s = u_c/g` of each direction, the dilatancy term
