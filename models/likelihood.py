@@ -13,6 +13,7 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `B0` with `alpha` free | `log K`, `K = B0 (1-alpha)^(2+n_D)` (`5/2` for the seed's energy) |
 | `alpha1` | `alpha1` itself (`log alpha1` in `critical`, `lode`, `hardening`, where it is > 0) |
 | `xi` in the `*_nD_stable` variants | `log m`, `m = sqrt(xi/n_D)/x_c - 1 > 0` (`critical_margin`) |
+| `lambda` in `lode_saturation_nD_stable` | `log(lambda (1-kappa))`, what compression sees |
 | `rho_cp` (GSH) | `log(rho_cp - max rho0)`, above every test's initial density |
 | `rho_lp` (GSH) | `log(min rho0 - rho_lp)`, below every test's initial density |
 | a variant's own (`k_c`, `kappa`, ...) | the coordinate it registers (`log`; `logit` in (0, 1)) |
@@ -33,7 +34,10 @@ prior-only, and the report says so.
 `m` is the margin of the energy's convexity edge `u_s/Delta = sqrt(xi/n_D)` above the
 variant's steady shear ratio of compression `x_c` (the largest over Lode angles where a
 Lode factor weakens extension): with `m > 0` by construction a critical state lies inside
-the convex region.
+the convex region. `lambda (1-kappa)` is the shear relaxation that triaxial compression and
+oedometric loading see (their Lode factor is `1 - kappa` throughout): with `kappa` left to
+its prior by such tests, `log lambda` and `logit kappa` lie on a curved ridge, the new
+coordinate and `kappa` do not.
 
 Each prior is Normal in its coordinate: `loc` at the registry default (or the job's
 value), `scale` 1 (a factor e) unless the job sets one. Each test has its own scene
@@ -195,7 +199,7 @@ def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
     """Canonical value -> sampling coordinate (for prior locations and initial points);
     `ValueError` naming the parameter where the value lies outside the coordinate's range."""
     c = coordinate(name, free, model)
-    if c in ("log", "K") and not value > 0:
+    if c in ("log", "K", "compression") and not value > 0:
         raise ValueError(f"{name} = {value:g} must be > 0 (it is sampled as log {name})")
     if c in ("logit", "logit1m") and not 0 < value < 1:
         raise ValueError(f"{name} = {value:g} must lie in (0, 1)")
@@ -227,6 +231,8 @@ def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
         return float(np.log(value / values[c.split(":")[1]]))
     if c == "K":
         return float(np.log(value * (1 - values["alpha"]) ** (2.0 + values["n_D"])))
+    if c == "compression":
+        return float(np.log(value * (1 - values["kappa"])))
     return float(np.log(value))
 
 
@@ -305,13 +311,20 @@ def default_priors(free: Sequence[str], values: dict[str, float],
                      float(scales.get(n, specs[n].prior_scale))) for n in free}
 
 
+def reads(c: str) -> tuple[str, ...]:
+    """The parameters a coordinate `c` is relative to (to be resolved before it)."""
+    if c.startswith(("ratio:", "fraction:", "excess:")):
+        return (c.split(":")[1],)
+    return {"K": ("alpha", "n_D"), "compression": ("kappa",), "margin": _MARGIN_OF}.get(c, ())
+
+
 def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[str, jax.Array]:
     """Sampling coordinates -> canonical values (ratios resolved after their reference)."""
     out: dict[str, jax.Array] = {}
 
     def level(n: str) -> int:  # a coordinate after those it reads
-        c = coordinate(n, spec.free, spec.model)
-        return 2 if c == "margin" else int(c.startswith(("ratio", "K", "fraction", "excess")))
+        read = [r for r in reads(coordinate(n, spec.free, spec.model)) if r in spec.free]
+        return 1 + max(map(level, read)) if read else 0
 
     for name in sorted(spec.free, key=level):
         c = coordinate(name, spec.free, spec.model)
@@ -336,6 +349,9 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
             out[name] = jax.nn.sigmoid(x)
         elif c.startswith("ratio:"):
             out[name] = out[c.split(":")[1]] * jnp.exp(x)
+        elif c == "compression":
+            out[name] = jnp.exp(x) / (1.0 - (out["kappa"] if "kappa" in out
+                                             else base.value("kappa")))
         elif c == "K":
             # w1 is homogeneous of degree 2 + n_D in u (tests/test_facts.py)
             n_D = out["n_D"] if "n_D" in out else base.n_D

@@ -149,7 +149,8 @@ JOB: dict[str, tuple[Key, ...]] = {
             f"{_MARGIN_XI} as `log m`, the margin `m = sqrt(xi/n_D)/x_c - 1` of the "
             "energy's convexity edge above the steady shear state of compression, `x_c = "
             "(1-alpha)/(lambda Delta_r f (1-kappa))` (`kappa` 0 without a Lode factor; a "
-            "centre with `m <= 0` is refused)"),
+            "centre with `m <= 0` is refused); `lambda` in `lode_saturation_nD_stable` as "
+            "`log(lambda (1-kappa))`, the relaxation that triaxial compression sees"),
     ),
     "sampler": (
         Key("chains", "integer", 2, "NUTS chains (one per CPU core under `gsh`)"),

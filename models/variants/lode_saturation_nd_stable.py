@@ -19,6 +19,18 @@ the two together on the same coordinate, so that the joint set is asked for exte
 too, and the comparison with `hardening_nD_stable` (one more mechanism, `kappa` and
 `psi_s`) is by whole-test LOO on the same tests.
 
+Second coordinate: `lambda` is sampled as `log(lambda (1 - kappa))`, the shear relaxation
+of triaxial compression. There the Lode measure is -1 throughout, so `lode_hardening`'s
+`1/tau` and `u_s/u_c` read `lambda (1 - kappa)` alone (tests/test_variants.py); in
+`(log lambda, logit kappa)` the compression tests' posterior is a curved ridge
+`log lambda = c - log(1 - kappa)`, along which only the prior and the few states away from
+compression (an oedometer unloading that turns the stress past isotropic) tell `kappa`.
+Measured with `log lambda` (reports/kfs/run_joint_lode_saturation_nD_stable_log_lambda.log,
+joint KFS set): step sizes 0.015 / 0.024 and 199 leapfrog steps per transition at 300 of
+400 warmup iterations (40 min), against 0.044 / 0.085 and 96 for `hardening_nD_stable`;
+stopped. The prior is Normal in the new coordinate, centred at the job's centres of
+`lambda` and `kappa`.
+
 What it keeps: `lode_saturation_nD`'s energy and rates (dissipation `>= 0`, its
 docstring); the prior is Normal in `log m`, centred where the job's prior centres of
 `xi`, `n_D`, `lambda`, `kappa` put it (0.61 at the registry defaults); a centre with `m
@@ -35,5 +47,6 @@ VARIANT = replace(
     lode_saturation_nd.VARIANT, name="lode_saturation_nD_stable",
     doc="lode_saturation_nD with its critical state inside the energy's convex region: xi "
         "sampled as the margin of the convexity edge above the steady compression state",
-    coordinates={**lode_saturation_nd.VARIANT.coordinates, "xi": "margin"},
+    coordinates={**lode_saturation_nd.VARIANT.coordinates, "xi": "margin",
+                 "lambda": "compression"},
 )

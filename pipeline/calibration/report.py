@@ -158,6 +158,7 @@ def sampled_as(name: str, coordinate: str) -> str:
             f"ratio:{ref}": f"log({name}/{ref})", f"fraction:{ref}": f"logit({name}/{ref})",
             f"excess:{ref}": f"log({name}/{ref} - 1)",
             "margin": "log m, m = sqrt(xi/n_D)/x_c - 1 (convexity edge over steady shear)",
+            "compression": "log(lambda (1-kappa)) (the shear relaxation of compression)",
             "above:rho0": f"log({name} - max rho0 of the tests)",
             "below:rho0": f"log(min rho0 of the tests - {name})"}[coordinate]
 
