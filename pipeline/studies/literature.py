@@ -111,7 +111,10 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
                                             "target_accept": 0.99},
           # the same with lode_saturation's Lode factor and bounded dilatancy, so that the
           # joint set is asked for extension (held out, 88 % above): the settings that
-          # passed hardening_nD_stable on the same tests
+          # passed hardening_nD_stable on the same tests. With lambda sampled as log lambda,
+          # step sizes 0.015/0.024 and 199 leapfrog steps at 300 of 400 warmup (stopped);
+          # as log(lambda (1-kappa)), 0.013/0.020 and 185 at the end of warmup, about 2.8 h
+          # for the draws on 2 cores (reports/kfs/run_joint_lode_saturation_nD_stable.log)
           "kfs-joint-lode_saturation_nD_stable": {"warmup": 400, "samples": 1200,
                                                   "target_accept": 0.99}}
 # jobs whose curves that yield are not always held as ideally plastic. In the joint
