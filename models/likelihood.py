@@ -326,6 +326,9 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
         read = [r for r in reads(coordinate(n, spec.free, spec.model)) if r in spec.free]
         return 1 + max(map(level, read)) if read else 0
 
+    def current(n: str) -> jax.Array:  # resolved already, or fixed
+        return out[n] if n in out else base.value(n)
+
     for name in sorted(spec.free, key=level):
         c = coordinate(name, spec.free, spec.model)
         x = z[name]
@@ -338,8 +341,7 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
         elif c.startswith("excess:"):
             out[name] = out[c.split(":")[1]] * (1.0 + jnp.exp(x))
         elif c == "margin":
-            got = margin_inputs(lambda n: out[n] if n in out else base.value(n),
-                                lambda n: n in out or n in base.extra)
+            got = margin_inputs(current, lambda n: n in out or n in base.extra)
             out[name] = xi_of_margin(jnp.exp(x), *got)
         elif c == "logit1m":
             out[name] = 1.0 - jax.nn.sigmoid(x)
@@ -350,12 +352,10 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
         elif c.startswith("ratio:"):
             out[name] = out[c.split(":")[1]] * jnp.exp(x)
         elif c == "compression":
-            out[name] = jnp.exp(x) / (1.0 - (out["kappa"] if "kappa" in out
-                                             else base.value("kappa")))
+            out[name] = jnp.exp(x) / (1.0 - current("kappa"))
         elif c == "K":
             # w1 is homogeneous of degree 2 + n_D in u (tests/test_facts.py)
-            n_D = out["n_D"] if "n_D" in out else base.n_D
-            out[name] = jnp.exp(x) / (1.0 - out["alpha"]) ** (2.0 + n_D)
+            out[name] = jnp.exp(x) / (1.0 - out["alpha"]) ** (2.0 + current("n_D"))
         else:
             out[name] = jnp.exp(x)
     return out
