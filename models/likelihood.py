@@ -14,6 +14,7 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `alpha1` | `alpha1` itself (`log alpha1` in `critical`, `lode`, `hardening`, where it is > 0) |
 | `xi` in the `*_nD_stable` variants | `log m`, `m = sqrt(xi/n_D)/x_c - 1 > 0` (`critical_margin`) |
 | `lambda` in `lode_saturation_nD_stable` | `log(lambda (1-kappa))`, what compression sees |
+| `lambda1` in `lode_saturation_nD_stable` | `log(lambda1/(lambda (1-kappa)))` |
 | `rho_cp` (GSH) | `log(rho_cp - max rho0)`, above every test's initial density |
 | `rho_lp` (GSH) | `log(min rho0 - rho_lp)`, below every test's initial density |
 | a variant's own (`k_c`, `kappa`, ...) | the coordinate it registers (`log`; `logit` in (0, 1)) |
@@ -37,7 +38,9 @@ Lode factor weakens extension): with `m > 0` by construction a critical state li
 the convex region. `lambda (1-kappa)` is the shear relaxation that triaxial compression and
 oedometric loading see (their Lode factor is `1 - kappa` throughout): with `kappa` left to
 its prior by such tests, `log lambda` and `logit kappa` lie on a curved ridge, the new
-coordinate and `kappa` do not.
+coordinate and `kappa` do not. `lambda1` is then taken relative to the same product (not
+to `lambda`): a ratio to `lambda` would move `lambda1` with `kappa` at a fixed product, and
+put the ridge back along `(logit kappa, log(lambda1/lambda))`.
 
 Each prior is Normal in its coordinate: `loc` at the registry default (or the job's
 value), `scale` 1 (a factor e) unless the job sets one. Each test has its own scene
@@ -199,7 +202,7 @@ def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
     """Canonical value -> sampling coordinate (for prior locations and initial points);
     `ValueError` naming the parameter where the value lies outside the coordinate's range."""
     c = coordinate(name, free, model)
-    if c in ("log", "K", "compression") and not value > 0:
+    if c in ("log", "K", "compression", "compression_ratio") and not value > 0:
         raise ValueError(f"{name} = {value:g} must be > 0 (it is sampled as log {name})")
     if c in ("logit", "logit1m") and not 0 < value < 1:
         raise ValueError(f"{name} = {value:g} must lie in (0, 1)")
@@ -233,6 +236,8 @@ def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
         return float(np.log(value * (1 - values["alpha"]) ** (2.0 + values["n_D"])))
     if c == "compression":
         return float(np.log(value * (1 - values["kappa"])))
+    if c == "compression_ratio":
+        return float(np.log(value / (values["lambda"] * (1 - values["kappa"]))))
     return float(np.log(value))
 
 
@@ -315,7 +320,8 @@ def reads(c: str) -> tuple[str, ...]:
     """The parameters a coordinate `c` is relative to (to be resolved before it)."""
     if c.startswith(("ratio:", "fraction:", "excess:")):
         return (c.split(":")[1],)
-    return {"K": ("alpha", "n_D"), "compression": ("kappa",), "margin": _MARGIN_OF}.get(c, ())
+    return {"K": ("alpha", "n_D"), "compression": ("kappa",),
+            "compression_ratio": ("lambda", "kappa"), "margin": _MARGIN_OF}.get(c, ())
 
 
 def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[str, jax.Array]:
@@ -353,6 +359,8 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
             out[name] = out[c.split(":")[1]] * jnp.exp(x)
         elif c == "compression":
             out[name] = jnp.exp(x) / (1.0 - current("kappa"))
+        elif c == "compression_ratio":
+            out[name] = current("lambda") * (1.0 - current("kappa")) * jnp.exp(x)
         elif c == "K":
             # w1 is homogeneous of degree 2 + n_D in u (tests/test_facts.py)
             out[name] = jnp.exp(x) / (1.0 - out["alpha"]) ** (2.0 + current("n_D"))

@@ -150,7 +150,8 @@ JOB: dict[str, tuple[Key, ...]] = {
             "energy's convexity edge above the steady shear state of compression, `x_c = "
             "(1-alpha)/(lambda Delta_r f (1-kappa))` (`kappa` 0 without a Lode factor; a "
             "centre with `m <= 0` is refused); `lambda` in `lode_saturation_nD_stable` as "
-            "`log(lambda (1-kappa))`, the relaxation that triaxial compression sees"),
+            "`log(lambda (1-kappa))`, the relaxation that triaxial compression sees, and "
+            "its `lambda1` as `log(lambda1/(lambda (1-kappa)))`"),
     ),
     "sampler": (
         Key("chains", "integer", 2, "NUTS chains (one per CPU core under `gsh`)"),

@@ -11,15 +11,19 @@ For a Gaussian posterior the potential rises by t^2/2 at t Laplace widths along 
 direction, and by about d/2 (d latent coordinates) at a draw of the approximation; a
 direction where it rises by far more at small t is narrower than the Hessian says (a
 kink, a cliff, or curvature the finite-difference Hessian does not see), and it sets
-the step size NUTS can take. The MAP is found as `gsh infer` finds it. For each
-direction, the first step where the potential jumps (a rise above 1 and above three
-times the Gaussian's) is explained test by test: the status and failure index of each
-curve on both sides, and the largest change of its stress.
+the step size NUTS can take. The MAP is found as `gsh infer` finds it, or read with the
+Laplace covariance from a run's checkpoint (`--checkpoint runs/<job>.partial/checkpoint.pkl`:
+no MAP search, the directions NUTS was whitened with). For each direction, the first step
+where the potential jumps (a rise above 1 and above three times the Gaussian's) is
+explained test by test: the status and failure index of each curve on both sides, the
+largest change of its stress, and the tests whose log-likelihood falls most (what they
+leave of the rise is the prior's).
 """
 
 from __future__ import annotations
 
 import argparse
+import pickle
 import sys
 import time
 from pathlib import Path
@@ -48,7 +52,13 @@ def explain(prob, obj, x0: np.ndarray, x1: np.ndarray) -> str:
         k = int(np.argmax(diff))
         parts.append((diff[k] / scale, f"{name} {sa}@{ia}->{sb}@{ib} max change "
                       f"{diff[k] / scale:.2e} of its peak at point {k}"))
-    return "; ".join(t for _, t in sorted(parts, reverse=True)[:3])
+    fit = infer.fit_by_test(prob, np.stack([x0, x1]))
+    drop = fit["loglik"][0] - fit["loglik"][1]  # -inf - -inf (fails on both sides) is nan
+    drop = np.where(np.isnan(drop), 0.0, drop)
+    order = np.argsort(-np.abs(drop))[:3]
+    falls = ", ".join(f"{prob.job.tests[i].name} {drop[i]:+.3g}" for i in order)
+    return ("; ".join(t for _, t in sorted(parts, reverse=True)[:3])
+            + f"; log-likelihood falls by {np.sum(drop):.3g} in all ({falls})")
 
 
 def main() -> None:
@@ -58,14 +68,26 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=20, help="Laplace draws to evaluate")
     ap.add_argument("--explain", action="store_true",
                     help="name the tests whose curves change where the potential jumps")
+    ap.add_argument("--checkpoint", type=Path,
+                    help="a run's checkpoint.pkl: its MAP and Laplace covariance, no search")
     args = ap.parse_args()
     t0 = time.perf_counter()
     job = load_job(args.job)
     prob = infer.build_problem(job)
     _, obj = infer.objective(prob)
-    starts = infer.prior_draws(prob.spec, obj.keys, int(job.setting("map_starts")), job.seed)
-    x_map, v_map, _ = infer.find_map(obj, starts, int(job.setting("map_steps")))
-    H = obj.hessian(x_map)
+    if args.checkpoint:
+        ckpt = pickle.loads(args.checkpoint.read_bytes())
+        if ckpt.get("laplace_cov") is None or sorted(ckpt["init"]) != obj.keys:
+            sys.exit(f"{args.checkpoint}: no Laplace covariance, or the latent coordinates "
+                     f"of another job")
+        x_map = np.array([float(ckpt["init"][k]) for k in obj.keys])
+        v_map, _ = obj(x_map)
+        H = np.linalg.inv(ckpt["laplace_cov"])  # the floored Hessian NUTS was whitened with
+    else:
+        starts = infer.prior_draws(prob.spec, obj.keys, int(job.setting("map_starts")),
+                                   job.seed)
+        x_map, v_map, _ = infer.find_map(obj, starts, int(job.setting("map_steps")))
+        H = obj.hessian(x_map)
     lam, V, widths = infer.laplace_directions(H)
     print(f"== {job.name}: MAP potential {v_map:.2f} ({time.perf_counter() - t0:.0f} s); "
           f"Hessian eigenvalues {', '.join(f'{x:.3g}' for x in lam)}"

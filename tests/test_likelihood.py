@@ -369,14 +369,17 @@ def test_the_margin_of_a_variant_with_a_lode_factor_is_taken_against_compression
 def test_lambda_sampled_as_what_compression_sees():
     """`lode_saturation_nD_stable`: `lambda` is sampled as `log(lambda (1-kappa))` (written
     out here), resolved after `kappa` whatever the order of the free names, and before the
-    margin that reads it; with `kappa` fixed it is read from the fixed values."""
+    margin that reads it; with `kappa` fixed it is read from the fixed values. `lambda1` is
+    sampled as `log(lambda1/(lambda (1-kappa)))`, relative to the same product."""
     from models import families
     from models.likelihood import ModelSpec, Prior, constrain, coordinate, to_coordinate
 
     model = "lode_saturation_nD_stable"
-    base = families.make(model, {"n_D": 1.2, "lambda": 140.0, "xi": 2.5, "kappa": 0.2})
+    base = families.make(model, {"n_D": 1.2, "lambda": 140.0, "xi": 2.5, "kappa": 0.2,
+                                 "lambda1": 30.0})
     values = base.to_dict()
-    for free in (("xi", "lambda", "kappa"), ("kappa", "xi", "lambda"), ("lambda", "xi")):
+    for free in (("xi", "lambda", "kappa"), ("kappa", "xi", "lambda"), ("lambda", "xi"),
+                 ("lambda1", "xi", "kappa", "lambda")):
         assert coordinate("lambda", free, model) == "compression"
         spec = ModelSpec(free=free, priors={n: Prior(0.0, 1.0) for n in free}, model=model)
         z0 = {n: jnp.asarray(to_coordinate(n, values[n], free, values, model)) for n in free}
@@ -384,6 +387,10 @@ def test_lambda_sampled_as_what_compression_sees():
         back = constrain(spec, z0, base)
         assert float(back["lambda"]) == pytest.approx(140.0, rel=1e-12)
         assert float(back["xi"]) == pytest.approx(2.5, rel=1e-12)
+        if "lambda1" in free:
+            assert float(z0["lambda1"]) == pytest.approx(np.log(30.0 / (140.0 * 0.8)),
+                                                         rel=1e-12)
+            assert float(back["lambda1"]) == pytest.approx(30.0, rel=1e-12)
         z = {**z0, "lambda": jnp.asarray(np.log(50.0))}
         if "kappa" in free:
             z["kappa"] = jnp.asarray(np.log(0.4 / 0.6))
@@ -393,7 +400,11 @@ def test_lambda_sampled_as_what_compression_sees():
         x_c = (1.0 - 0.78) / (50.0 * 2e-3)  # lambda (1-kappa) = 50; eta1 = gamma1
         m = np.sqrt(float(out["xi"]) / 1.2) / x_c - 1
         assert m == pytest.approx(float(jnp.exp(z0["xi"])), rel=1e-10)
+        if "lambda1" in free:  # relative to the product, not to lambda
+            assert float(out["lambda1"]) == pytest.approx(50.0 * 30.0 / 112.0, rel=1e-12)
     assert coordinate("lambda", ("lambda",), "lode_saturation_nD") == "log"
+    assert coordinate("lambda1", ("lambda", "lambda1"), model) == "compression_ratio"
+    assert coordinate("lambda1", ("lambda", "lambda1"), "lode_saturation_nD") == "ratio:lambda"
 
 
 def test_a_prior_centre_outside_a_log_coordinate_is_named_in_one_line(tmp_path):

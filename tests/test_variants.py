@@ -299,6 +299,39 @@ def test_triaxial_compression_sees_lambda_times_one_minus_kappa_only():
     assert np.max(np.abs(curves[2] - curves[0])) > 1e-2 * scale
 
 
+def test_kappa_alone_moves_no_compression_curve_in_its_sampling_coordinates():
+    """[derived, models/variants/lode_saturation_nd_stable.py] In `lode_saturation_nD_stable`'s
+    sampling coordinates (`lambda` as `log(lambda (1-kappa))`, `lambda1` relative to that
+    product, `xi` as the margin over compression's steady state) a step in `logit kappa`
+    alone leaves a drained compression curve as it was (to 1e-5, as above). With `lambda1`
+    relative to `lambda`, as the other variants sample it, the same step moves `lambda1`
+    with `lambda` and the curve with it: the ridge the joint KFS run met."""
+    from models.likelihood import ModelSpec, Prior, constrain, to_coordinate, with_values
+
+    model = "lode_saturation_nD_stable"
+    base = _params(model, kappa=0.15)
+    values = base.to_dict()
+    free = ("lambda", "lambda1", "kappa", "xi")
+    spec = ModelSpec(free=free, priors={n: Prior(0.0, 1.0) for n in free}, model=model)
+    z0 = {n: jnp.asarray(to_coordinate(n, values[n], free, values, model)) for n in free}
+    z1 = {**z0, "kappa": z0["kappa"] + 0.8}  # kappa 0.15 -> 0.28
+    scene = models.make_scene("drained_triaxial", 100.0, 0.9, eps_a_max=0.2, n=21,
+                              terms=_terms(model))
+
+    def curve(vals):
+        r = models.simulate(with_values(base, vals), scene)
+        assert models.Status(int(r.status)) == models.Status.OK
+        return np.concatenate([np.asarray(r.q), np.asarray(r.eps_v) * 1e5])
+
+    v0, v1 = constrain(spec, z0, base), constrain(spec, z1, base)
+    assert float(v1["kappa"]) == pytest.approx(0.28, abs=0.01)
+    c0 = curve(v0)
+    scale = np.max(np.abs(c0))
+    assert np.max(np.abs(curve(v1) - c0)) < 1e-5 * scale
+    as_ratio_to_lambda = {**v1, "lambda1": v1["lambda"] * values["lambda1"] / values["lambda"]}
+    assert np.max(np.abs(curve(as_ratio_to_lambda) - c0)) > 1e-3 * scale
+
+
 @pytest.mark.parametrize("model", ["lode_hardening", "lode_dilatancy"])
 def test_steady_dilatancy_and_direction(model):
     """At the steady shear strain `u_s = u_c/g` of each direction, the dilatancy term

@@ -31,6 +31,17 @@ joint KFS set): step sizes 0.015 / 0.024 and 199 leapfrog steps per transition a
 stopped. The prior is Normal in the new coordinate, centred at the job's centres of
 `lambda` and `kappa`.
 
+Third coordinate: `lambda1` is sampled as `log(lambda1/(lambda (1-kappa)))`, relative to
+the same product, where other variants take `log(lambda1/lambda)`. With the ratio to
+`lambda`, a step in `logit kappa` alone moved `lambda1` (through `lambda`) and with it
+every compression curve, so the ridge came back along `(logit kappa, log(lambda1/lambda))`.
+Measured at the joint KFS MAP with that ratio (`scripts/kfs_laplace_scan.py --checkpoint
+--explain`, reports/kfs/laplace_scan_joint_lode_saturation_nD_stable.log): along the
+flattest Laplace direction (-0.99 `z_kappa` +0.14 `z_lambda1`) the potential rose by 1.46
+at 0.3 widths and by 215 at 1 width, where a Gaussian rises by 0.045 and 0.5; 1.4 of the
+1.46 is the compression tests' log-likelihood (TMU2, TMU6, TMD7 the most changed). With
+this coordinate, `logit kappa` alone changes no compression curve (tests/test_variants.py).
+
 What it keeps: `lode_saturation_nD`'s energy and rates (dissipation `>= 0`, its
 docstring); the prior is Normal in `log m`, centred where the job's prior centres of
 `xi`, `n_D`, `lambda`, `kappa` put it (0.61 at the registry defaults); a centre with `m
@@ -48,5 +59,5 @@ VARIANT = replace(
     doc="lode_saturation_nD with its critical state inside the energy's convex region: xi "
         "sampled as the margin of the convexity edge above the steady compression state",
     coordinates={**lode_saturation_nd.VARIANT.coordinates, "xi": "margin",
-                 "lambda": "compression"},
+                 "lambda": "compression", "lambda1": "compression_ratio"},
 )

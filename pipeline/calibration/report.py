@@ -159,6 +159,8 @@ def sampled_as(name: str, coordinate: str) -> str:
             f"excess:{ref}": f"log({name}/{ref} - 1)",
             "margin": "log m, m = sqrt(xi/n_D)/x_c - 1 (convexity edge over steady shear)",
             "compression": "log(lambda (1-kappa)) (the shear relaxation of compression)",
+            "compression_ratio": "log(lambda1/(lambda (1-kappa))) (against compression's "
+                                 "shear relaxation)",
             "above:rho0": f"log({name} - max rho0 of the tests)",
             "below:rho0": f"log(min rho0 of the tests - {name})"}[coordinate]
 
