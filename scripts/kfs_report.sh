@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Regenerate reports/kfs/ from the original Karlsruhe fine sand files: conversion, the
 # bundled job files, every bundled calibration (each GSH variant and hypoplasticity on the
-# drained, undrained, undrained-both, oedometer and joint sets; 70 jobs, far longer than
+# drained, undrained, undrained-both, oedometer and joint sets, three of them on joint-both
+# too; 78 jobs, far longer than
 # the 4 h the first twelve took on 2 cores: the committed tables were built a few jobs at
 # a time with --only ... --merge) and their reports.
 # Extra arguments go to `gsh literature` (e.g. --reuse, --only kfs-drained-seed).

@@ -131,6 +131,29 @@ def test_a_bundled_job_that_treats_yields_otherwise_says_so_and_the_others_hold_
     assert committed == job_toml("kfs-joint-hardening_nD")
 
 
+def test_every_bundled_kfs_job_is_committed_as_written_and_joint_both_fits_extension():
+    """No stale or missing job folder; `joint-both` fits every test the joint set fits and
+    three undrained extension tests, and holds the other extension tests out."""
+    import tomllib
+
+    from pipeline.studies.literature import JOBS, JOBS_DIR, job_toml
+
+    assert {p.parent.name for p in JOBS_DIR.glob("kfs-*/job.toml")} == set(JOBS)
+    for name in JOBS:
+        assert (JOBS_DIR / name / "job.toml").read_text() == job_toml(name), name
+
+    def roles(name):
+        tests = tomllib.loads(job_toml(name))["tests"]
+        return ({t["name"] for t in tests if not t.get("holdout")},
+                {t["name"] for t in tests if t.get("holdout")},
+                {t["name"] for t in tests if t["direction"] == "extension"})
+
+    joint_fit, _, _ = roles("kfs-joint-hardening_nD_stable")
+    fit, held, extension = roles("kfs-joint-both-lode_saturation_nD_stable")
+    assert joint_fit < fit and len(fit & extension) == 3
+    assert extension - fit <= held and len(extension) == 6
+
+
 @pytest.mark.slow
 def test_smoke_calibration_on_one_kfs_test(tmp_path):
     """One measured curve, two free parameters, a few draws: the real-data path (MAP,

@@ -116,7 +116,12 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # as log(lambda (1-kappa)), 0.013/0.020 and 185 at the end of warmup, about 2.8 h
           # for the draws on 2 cores (reports/kfs/run_joint_lode_saturation_nD_stable.log)
           "kfs-joint-lode_saturation_nD_stable": {"warmup": 400, "samples": 1200,
-                                                  "target_accept": 0.99}}
+                                                  "target_accept": 0.99},
+          # the joint set's settings, for the same variants with extension fitted too
+          "kfs-joint-both-hardening_nD_stable": {"warmup": 400, "samples": 1200,
+                                                 "target_accept": 0.99},
+          "kfs-joint-both-lode_saturation_nD_stable": {"warmup": 400, "samples": 1200,
+                                                       "target_accept": 0.99}}
 # jobs whose curves that yield are not always held as ideally plastic. In the joint
 # hardening_nD posterior the hold made a second mode, the three loosest drained tests held at
 # the yield edge from their points 21-25 of 30 on (reports/kfs/modes_joint_hardening_nD.log);
@@ -149,6 +154,9 @@ OEDOMETER_FIT = ("OE1", "OE3", "OE5", "OE7", "OE9", "OE11")
 UNDRAINED_BOTH_FIT = ("TMU1", "TMU3", "TMU5", "TMU8", "TMU10", "TMU12")
 JOINT_FIT = ("TMD2", "TMD7", "TMD12", "TMD17", "TMD22", *UNDRAINED_COMPRESSION, "OE3", "OE7",
              "OE11")
+# the joint set fits no extension test, so a Lode factor's kappa is left to its prior there
+# (reports/kfs, "the Lode factor on the joint set"); this one adds undrained-both's three
+JOINT_BOTH_FIT = (*JOINT_FIT, "TMU8", "TMU10", "TMU12")
 
 # name -> (description, fitted tests, held-out tests)
 SETS = {
@@ -166,8 +174,17 @@ SETS = {
     "joint": ("drained (~100 kPa, 5 densities) + undrained compression + 3 oedometer tests",
               JOINT_FIT, tuple(t for t in (*DRAINED_ALL, *UNDRAINED_EXTENSION, *OEDOMETER_ALL)
                                if t not in JOINT_FIT)),
+    "joint-both": ("the joint set with the undrained extension tests TMU8, 10, 12 fitted too",
+                   JOINT_BOTH_FIT, tuple(t for t in (*DRAINED_ALL, *UNDRAINED_EXTENSION,
+                                                     *OEDOMETER_ALL)
+                                         if t not in JOINT_BOTH_FIT)),
 }
-JOBS = {f"kfs-{s}-{m}": (s, m) for s in SETS for m in FREE}
+# sets run for some models only: joint-both asks whether one parameter set carries
+# extension too, a question for the variants with a Lode factor (against the joint set's
+# passing variant without one) and for the baseline
+SET_MODELS = {"joint-both": ("hardening_nD_stable", "lode_saturation_nD_stable",
+                             "hypoplastic")}
+JOBS = {f"kfs-{s}-{m}": (s, m) for s in SETS for m in SET_MODELS.get(s, FREE)}
 SHEAR_SETS = ("drained", "undrained", "undrained-both")  # median curves checked at their peak
 
 
