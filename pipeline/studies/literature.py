@@ -113,8 +113,10 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # joint set is asked for extension (held out, 88 % above): the settings that
           # passed hardening_nD_stable on the same tests. With lambda sampled as log lambda,
           # step sizes 0.015/0.024 and 199 leapfrog steps at 300 of 400 warmup (stopped);
-          # as log(lambda (1-kappa)), 0.013/0.020 and 185 at the end of warmup, about 2.8 h
-          # for the draws on 2 cores (reports/kfs/run_joint_lode_saturation_nD_stable.log)
+          # as log(lambda (1-kappa)) with lambda1 still relative to lambda, 0.013/0.020 and
+          # 185 at the end of warmup, about 2.8 h for the draws on 2 cores (reports/kfs/
+          # run_joint_lode_saturation_nD_stable_lambda1_ratio.log); with lambda1 relative to
+          # lambda (1-kappa) too, 0.098/0.083 and 75 at 300 of 400 warmup (909 s)
           "kfs-joint-lode_saturation_nD_stable": {"warmup": 400, "samples": 1200,
                                                   "target_accept": 0.99},
           # the joint set's settings, for the same variants with extension fitted too
