@@ -187,7 +187,9 @@ SETS = {
 SET_MODELS = {"joint-both": ("hardening_nD_stable", "lode_saturation_nD_stable",
                              "hypoplastic")}
 JOBS = {f"kfs-{s}-{m}": (s, m) for s in SETS for m in SET_MODELS.get(s, FREE)}
-SHEAR_SETS = ("drained", "undrained", "undrained-both")  # median curves checked at their peak
+# sets whose triaxial tests' median curves are checked at their peak (the oedometer tests
+# of the joint sets are not)
+SHEAR_SETS = ("drained", "undrained", "undrained-both", "joint", "joint-both")
 
 
 def job_toml(name: str) -> str:
@@ -521,6 +523,8 @@ def median_checks(dest: Path, names: list[str] | None = None) -> pd.DataFrame:
         values = {**fit.get("fixed", {}), **{k: v["median"] for k, v in fit["parameters"].items()}}
         job = load_job(JOBS_DIR / name / "job.toml")
         for t, role, scene, r, res in point_curves(job, values):
+            if t.kind not in ("drained_triaxial", "undrained_triaxial"):
+                continue
             k = int(res.fail_index)
             row = {"job": name, "set": set_name, "model": model, "test": t.name,
                    "role": role, "direction": t.direction, "complete": k == scene.n}
@@ -530,7 +534,7 @@ def median_checks(dest: Path, names: list[str] | None = None) -> pd.DataFrame:
                 row["peak_eps_a_measured"] = float(abs(r.eps_a.iloc[int(np.argmax(
                     np.abs(r.q_kpa.to_numpy())))]))
                 row["peak_eps_a_model"] = float(abs(np.asarray(res.eps_a)[int(np.argmax(q))]))
-                if set_name == "drained":
+                if t.kind == "drained_triaxial":
                     ev_m, ev_d = float(res.eps_v[k - 1]), float(r.eps_v.iloc[-1])
                     row.update(eps_v_end_measured=ev_d, eps_v_end_model=ev_m,
                                eps_v_end_sign_right=bool(np.sign(ev_m) == np.sign(ev_d)))
