@@ -77,10 +77,10 @@ def main() -> None:
     _, obj = infer.objective(prob)
     if args.checkpoint:
         ckpt = pickle.loads(args.checkpoint.read_bytes())
-        if ckpt.get("laplace_cov") is None or sorted(ckpt["init"]) != obj.keys:
+        names, x_map, _ = infer._laplace(ckpt)  # the point NUTS was whitened about
+        if ckpt.get("laplace_cov") is None or names != obj.keys:
             sys.exit(f"{args.checkpoint}: no Laplace covariance, or the latent coordinates "
                      f"of another job")
-        x_map = np.array([float(ckpt["init"][k]) for k in obj.keys])
         v_map, _ = obj(x_map)
         H = np.linalg.inv(ckpt["laplace_cov"])  # the floored Hessian NUTS was whitened with
     else:
