@@ -13,8 +13,8 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `B0` with `alpha` free | `log K`, `K = B0 (1-alpha)^(2+n_D)` (`5/2` for the seed's energy) |
 | `alpha1` | `alpha1` itself (`log alpha1` in `critical`, `lode`, `hardening`, where it is > 0) |
 | `xi` in the `*_nD_stable` variants | `log m`, `m = sqrt(xi/n_D)/x_c - 1 > 0` (`critical_margin`) |
-| `lambda` in `lode_saturation_nD_stable` | `log(lambda (1-kappa))`, what compression sees |
-| `lambda1` in `lode_saturation_nD_stable` | `log(lambda1/(lambda (1-kappa)))` |
+| `lambda` in `lode`, `lode_hardening`, `lode_saturation*` | `log(lambda (1-kappa))` |
+| `lambda1` in the Lode variants | `log(lambda1/(lambda (1-kappa)))` |
 | `rho_cp` (GSH) | `log(rho_cp - max rho0)`, above every test's initial density |
 | `rho_lp` (GSH) | `log(min rho0 - rho_lp)`, below every test's initial density |
 | a variant's own (`k_c`, `kappa`, ...) | the coordinate it registers (`log`; `logit` in (0, 1)) |

@@ -30,6 +30,9 @@ _LOG_ALPHA1 = ", ".join(f"`{n}`" for n, v in VARIANTS.items()
 # the variants that keep their critical state inside the energy's convex region
 _MARGIN_XI = ", ".join(f"`{n}`" for n, v in VARIANTS.items()
                        if v.coordinates.get("xi") == "margin")
+# the Lode variants whose compression curves read lambda (1-kappa) alone
+_COMPRESSION_LAMBDA = ", ".join(f"`{n}`" for n, v in VARIANTS.items()
+                                if v.coordinates.get("lambda") == "compression")
 
 
 @dataclass(frozen=True)
@@ -149,9 +152,9 @@ JOB: dict[str, tuple[Key, ...]] = {
             f"{_MARGIN_XI} as `log m`, the margin `m = sqrt(xi/n_D)/x_c - 1` of the "
             "energy's convexity edge above the steady shear state of compression, `x_c = "
             "(1-alpha)/(lambda Delta_r f (1-kappa))` (`kappa` 0 without a Lode factor; a "
-            "centre with `m <= 0` is refused); `lambda` in `lode_saturation_nD_stable` as "
+            f"centre with `m <= 0` is refused); `lambda` in {_COMPRESSION_LAMBDA} as "
             "`log(lambda (1-kappa))`, the relaxation that triaxial compression sees, and "
-            "its `lambda1` as `log(lambda1/(lambda (1-kappa)))`"),
+            "their `lambda1` as `log(lambda1/(lambda (1-kappa)))`"),
     ),
     "sampler": (
         Key("chains", "integer", 2, "NUTS chains (one per CPU core under `gsh`)"),

@@ -402,9 +402,14 @@ def test_lambda_sampled_as_what_compression_sees():
         assert m == pytest.approx(float(jnp.exp(z0["xi"])), rel=1e-10)
         if "lambda1" in free:  # relative to the product, not to lambda
             assert float(out["lambda1"]) == pytest.approx(50.0 * 30.0 / 112.0, rel=1e-12)
-    assert coordinate("lambda", ("lambda",), "lode_saturation_nD") == "log"
-    assert coordinate("lambda1", ("lambda", "lambda1"), model) == "compression_ratio"
-    assert coordinate("lambda1", ("lambda", "lambda1"), "lode_saturation_nD") == "ratio:lambda"
+    # every Lode variant whose compression reads lambda (1-kappa) alone; not lode_volume
+    # (g on 1/tau1 too) nor a variant without a Lode factor
+    for lode in ("lode", "lode_hardening", "lode_saturation", "lode_saturation_nD", model):
+        assert coordinate("lambda", ("lambda",), lode) == "compression"
+        assert coordinate("lambda1", ("lambda", "lambda1"), lode) == "compression_ratio"
+    for other in ("lode_volume", "lode_dilatancy", "hardening_nD_stable"):
+        assert coordinate("lambda", ("lambda",), other) == "log"
+        assert coordinate("lambda1", ("lambda", "lambda1"), other) == "ratio:lambda"
 
 
 def test_a_prior_centre_outside_a_log_coordinate_is_named_in_one_line(tmp_path):

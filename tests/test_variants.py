@@ -299,16 +299,17 @@ def test_triaxial_compression_sees_lambda_times_one_minus_kappa_only():
     assert np.max(np.abs(curves[2] - curves[0])) > 1e-2 * scale
 
 
-def test_kappa_alone_moves_no_compression_curve_in_its_sampling_coordinates():
-    """[derived, models/variants/lode_saturation_nd_stable.py] In `lode_saturation_nD_stable`'s
-    sampling coordinates (`lambda` as `log(lambda (1-kappa))`, `lambda1` relative to that
-    product, `xi` as the margin over compression's steady state) a step in `logit kappa`
-    alone leaves a drained compression curve as it was (to 1e-5, as above). With `lambda1`
-    relative to `lambda`, as the other variants sample it, the same step moves `lambda1`
-    with `lambda` and the curve with it: the ridge the joint KFS run met."""
+# lode_saturation(_nD) share lode_hardening's relaxation, so three cases cover the paths
+@pytest.mark.parametrize("model", ["lode", "lode_hardening", "lode_saturation_nD_stable"])
+def test_kappa_alone_moves_no_compression_curve_in_its_sampling_coordinates(model):
+    """[derived, models/variants/lode.py, LODE_COORDINATES] In the Lode variants' sampling
+    coordinates (`lambda` as `log(lambda (1-kappa))`, `lambda1` relative to that product;
+    `xi` as the margin over compression's steady state in `lode_saturation_nD_stable`) a
+    step in `logit kappa` alone leaves a drained compression curve as it was (to 1e-5, as
+    above). With `lambda1` relative to `lambda`, as they sampled it before, the same step
+    moves `lambda1` with `lambda` and the curve with it: the ridge the joint KFS run met."""
     from models.likelihood import ModelSpec, Prior, constrain, to_coordinate, with_values
 
-    model = "lode_saturation_nD_stable"
     base = _params(model, kappa=0.15)
     values = base.to_dict()
     free = ("lambda", "lambda1", "kappa", "xi")

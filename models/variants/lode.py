@@ -31,6 +31,14 @@ KAPPA = ParamSpec("kappa", "-", 0.0, 1.0, 0.15,
                   "Lode-angle weakening of extension, 1/tau ~ 1 + kappa s (variant 'lode' and "
                   "those built on it)", lower_open=False, upper_open=True, coordinate="logit")
 PARAMS = (*CRITICAL_PARAMS, KAPPA)
+# Triaxial compression and oedometric loading read the Lode factor as `1 - kappa` alone,
+# so in `(log lambda, logit kappa)` compression tests leave a curved ridge along which
+# only the prior tells `kappa` (measured on the KFS joint and undrained sets: Laplace
+# draws rose by a median of 250 where a Gaussian rises by 5-7, reports/kfs). Sampling
+# `lambda` as what compression sees, `log(lambda (1-kappa))`, and `lambda1` relative to
+# it makes `logit kappa` alone move no compression curve (tests/test_variants.py).
+LODE_COORDINATES = {**DILATANCY_COORDINATES, "lambda": "compression",
+                    "lambda1": "compression_ratio"}
 _REG = 1e-4  # s's regularisation, relative to Delta
 
 
@@ -57,5 +65,5 @@ VARIANT = Variant(
     strain_rate=strain_rate, stress=stress, relaxation=relaxation,
     uses=("alpha1",), params=PARAMS,
     free=("B0", "xi", "lambda", "lambda1", "alpha1", "k_c", "h_c", "kappa"),
-    priors=DILATANCY_PRIOR, coordinates=DILATANCY_COORDINATES,
+    priors=DILATANCY_PRIOR, coordinates=LODE_COORDINATES,
 )

@@ -26,11 +26,11 @@ from jax.typing import ArrayLike
 
 from ..params import Params
 from .base import Variant
-from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, strain_rate, stress
+from .critical import DILATANCY_PRIOR, strain_rate, stress
 from .critical import PARAMS as CRITICAL_PARAMS
 from .friction import scaled_relaxation
 from .hardening import C_H, shear_over_steady, slowing
-from .lode import KAPPA, lode_factor
+from .lode import KAPPA, LODE_COORDINATES, lode_factor
 
 PARAMS = (*CRITICAL_PARAMS, KAPPA, C_H)
 
@@ -46,5 +46,5 @@ VARIANT = Variant(
     strain_rate=strain_rate, stress=stress, relaxation=relaxation,
     uses=("alpha1",), params=PARAMS,
     free=("B0", "xi", "lambda", "lambda1", "alpha1", "k_c", "h_c", "kappa", "c_h"),
-    priors=DILATANCY_PRIOR, coordinates=DILATANCY_COORDINATES,
+    priors=DILATANCY_PRIOR, coordinates=LODE_COORDINATES,
 )

@@ -37,7 +37,8 @@ from jax import Array
 from ..params import INF, Params, ParamSpec
 from . import lode_hardening
 from .base import Variant, alpha1_terms
-from .critical import DILATANCY_COORDINATES, DILATANCY_PRIOR, dilatancy_coefficient
+from .critical import DILATANCY_PRIOR, dilatancy_coefficient
+from .lode import LODE_COORDINATES
 
 PSI_S = ParamSpec("psi_s", "-", 0.0, INF, 0.3,
                   "state parameter at which the dilatancy saturates, 1 - k_c psi_s "
@@ -59,5 +60,5 @@ VARIANT = Variant(
     strain_rate=strain_rate, stress=stress, relaxation=lode_hardening.relaxation,
     uses=("alpha1",), params=PARAMS,
     free=(*lode_hardening.VARIANT.free, "psi_s"),
-    priors=DILATANCY_PRIOR, coordinates=DILATANCY_COORDINATES,
+    priors=DILATANCY_PRIOR, coordinates=LODE_COORDINATES,
 )

@@ -58,6 +58,5 @@ VARIANT = replace(
     lode_saturation_nd.VARIANT, name="lode_saturation_nD_stable",
     doc="lode_saturation_nD with its critical state inside the energy's convex region: xi "
         "sampled as the margin of the convexity edge above the steady compression state",
-    coordinates={**lode_saturation_nd.VARIANT.coordinates, "xi": "margin",
-                 "lambda": "compression", "lambda1": "compression_ratio"},
+    coordinates={**lode_saturation_nd.VARIANT.coordinates, "xi": "margin"},
 )
