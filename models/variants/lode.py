@@ -9,7 +9,8 @@ of the elastic strain deviator
 
 Why [derived]: steady shear has `u_s ~ 1/(1 + kappa s)`, so the steady stress ratio in
 extension is `(1-kappa)/(1+kappa)` times that in compression (Mohr-Coulomb's
-`(3 - sin phi)/(3 + sin phi)` is about 0.72 for `phi = 33 deg`, i.e. `kappa ~ 0.16`).
+`(3 - sin phi)/(3 + sin phi)` is 0.69 for `phi = 33 deg`, i.e. `kappa ~ 0.18`; the
+default 0.15 is its value at 27 deg).
 The energy is unchanged (its convexity too) and `1/tau >= 0`, so dissipation stays
 non-negative. `s` is regularised at `u_s -> 0` (isotropic states), where it multiplies
 `u* = 0` anyway.
