@@ -72,6 +72,12 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # the compression-only undrained set's: r-hat 1.13, 78 divergences at 300 + 300;
           # the settings that sampled undrained-both lode_hardening to 1 divergence
           "kfs-undrained-hardening": {"warmup": 600, "samples": 1500, "target_accept": 0.99},
+          # leads the set's whole-test LOO; at 300 + 300 with lambda sampled as
+          # log(lambda (1-kappa)) (2.5 min): 8 divergent, where the loose TMU5 falls by 564
+          # (reports/kfs/run_undrained_lode_hardening.log): the settings that passed
+          # undrained-both lode_hardening
+          "kfs-undrained-lode_hardening": {"warmup": 600, "samples": 1500,
+                                           "target_accept": 0.995},
           # leads undrained-both's whole-test LOO (lode_hardening 45.6 +- 27.0 behind) and
           # failed at 300 + 300 (r-hat 1.022, ESS 166, 11 divergences): the settings that
           # passed lode_hardening on the same tests
