@@ -32,7 +32,9 @@ stopped. The prior is Normal in the new coordinate, centred at the job's centres
 `lambda` and `kappa`.
 
 Third coordinate: `lambda1` is sampled as `log(lambda1/(lambda (1-kappa)))`, relative to
-the same product, where other variants take `log(lambda1/lambda)`. With the ratio to
+the same product, where it was `log(lambda1/lambda)`. Both coordinates were found on this
+variant and are now those of every Lode variant whose factor sits on `1/tau` alone
+(`lode.LODE_COORDINATES`). With the ratio to
 `lambda`, a step in `logit kappa` alone moved `lambda1` (through `lambda`) and with it
 every compression curve, so the ridge came back along `(logit kappa, log(lambda1/lambda))`.
 Measured at the joint KFS MAP with that ratio (`scripts/kfs_laplace_scan.py --checkpoint
