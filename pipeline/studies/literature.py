@@ -74,7 +74,7 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           "kfs-undrained-hardening": {"warmup": 600, "samples": 1500, "target_accept": 0.99},
           # leads the set's whole-test LOO; at 300 + 300 with lambda sampled as
           # log(lambda (1-kappa)) (2.5 min): 8 divergent, where the loose TMU5 falls by 564
-          # (reports/kfs/run_undrained_lode_hardening.log): the settings that passed
+          # (reports/kfs/run_undrained_lode_hardening_300.log): the settings that passed
           # undrained-both lode_hardening
           "kfs-undrained-lode_hardening": {"warmup": 600, "samples": 1500,
                                            "target_accept": 0.995},
