@@ -129,11 +129,7 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           "kfs-joint-both-hardening_nD_stable": {"warmup": 400, "samples": 1200,
                                                  "target_accept": 0.99},
           "kfs-joint-both-lode_saturation_nD_stable": {"warmup": 400, "samples": 1200,
-                                                       "target_accept": 0.99},
-          # the reference model on the same footing: ESS 124 at 300 + 300
-          # (reports/kfs/run_joint_both_hypoplastic_300.log)
-          "kfs-joint-both-hypoplastic": {"warmup": 400, "samples": 1200,
-                                         "target_accept": 0.99}}
+                                                       "target_accept": 0.99}}
 # jobs whose curves that yield are not always held as ideally plastic. In the joint
 # hardening_nD posterior the hold made a second mode, the three loosest drained tests held at
 # the yield edge from their points 21-25 of 30 on (reports/kfs/modes_joint_hardening_nD.log);
