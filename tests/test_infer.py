@@ -420,35 +420,6 @@ def test_the_shared_potential_is_the_direct_one_and_its_gradient_its_derivative(
     assert abs(float(value2) - float(direct(z))) > 1.0
 
 
-def test_a_sampler_compiled_ahead_draws_what_the_ordinary_one_draws():
-    """`Sampler.compile_ahead` (traced with placeholder arguments, compiled in a thread
-    while the caller goes on) gives the same transitions as the program compiled at the
-    first `run`; one compiled for arguments of another type is replaced, not an error. A
-    normal distribution stands in for a potential."""
-    import jax
-
-    from pipeline.calibration.nuts import Sampler
-
-    def gen(scale):
-        return lambda w: 0.5 * jnp.sum((w / scale) ** 2)
-
-    draws = []
-    for ahead in (None, jnp.float64, jnp.float32):
-        sampler = Sampler(gen, warmup=20, chains=2, target_accept=0.8, max_tree_depth=5,
-                          parallel=False)
-        key = jax.random.PRNGKey(3)
-        if ahead is not None:
-            sampler.compile_ahead(3, key, (jnp.ones(3, ahead),), 30)
-        w0 = np.array([[0.1, -0.2, 0.3], [0.4, 0.0, -0.1]])
-        state = sampler.init(w0, 0.5 * np.sum(w0**2, axis=1), w0, key, (jnp.full(3, 2.0),))
-        state, d = sampler.run(state, (jnp.full(3, 2.0),), 30)
-        draws.append(d.z)
-        compiled = isinstance(sampler._runs[30], jax.stages.Compiled)
-        assert compiled == (ahead is jnp.float64)
-    np.testing.assert_array_equal(draws[0], draws[1])
-    np.testing.assert_array_equal(draws[0], draws[2])
-
-
 @pytest.mark.slow
 def test_bench_infer_writes_what_it_prints(tmp_path, capsys):
     """`gsh bench infer --out`: the printed figures land in infer.csv, each the run's own

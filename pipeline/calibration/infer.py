@@ -712,9 +712,6 @@ def run_job(job: Job, progress: bool = True) -> Path:
                           int(job.setting("max_tree_depth")), parallel=parallel_chains(prob))
     chunk = int(job.setting("chunk") or max(50, job.samples // 4))
     if ckpt is None:
-        d = len(obj.keys)  # its program compiles while the MAP runs (placeholder point)
-        sampler.compile_ahead(d, k_mcmc, (prob.base, scenes, prob.obs, jnp.zeros(d),
-                                          jnp.eye(d)), min(chunk, job.warmup))
         if progress:
             print(f"[{job.name}] MAP: prior screening, {map_steps} Adam steps and Newton from "
                   "the best starts", flush=True)
@@ -758,9 +755,8 @@ def run_job(job: Job, progress: bool = True) -> Path:
         ckpt.update(state=jax.device_get(state), warmed=0, warmup_div=[])
     else:  # resumed: the kernel is set up by tracing its initialisation
         sampler.prepare(ckpt["start"]["w"], k_mcmc, args)
-    from pipeline.calibration.report import compile_curves, write_outputs
+    from pipeline.calibration.report import write_outputs
 
-    compile_curves(prob, list(names), job.chains * job.samples)  # while the sampler's compiles
     if progress and ckpt["warmed"] < job.warmup:
         print(f"[{job.name}] NUTS warmup: {job.chains} chains x {job.warmup} "
               f"({'one per core' if sampler.parallel else 'vectorised'})", flush=True)

@@ -19,7 +19,6 @@ equinox as pinned); vectorised it works.
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable
 from functools import lru_cache
 from typing import NamedTuple
@@ -57,7 +56,6 @@ class Sampler:
         self.parallel = parallel and 1 < chains <= jax.local_device_count()
         self._init = self._over_chains(self._init_one, (0, 0, None))
         self._runs: dict[int, Callable] = {}
-        self._ahead: dict[int, threading.Thread] = {}
 
     def _over_chains(self, fn: Callable, in_axes: tuple) -> Callable:
         if self.parallel:
@@ -80,9 +78,9 @@ class Sampler:
         return self._init(start, keys, args)
 
     def prepare(self, w0: np.ndarray, key: jax.Array, args: tuple):
-        """Set the kernel up without running it (a state resumed from a checkpoint, or a
-        program compiled ahead): the kernel's transition is defined by tracing its
-        initialisation. Returns the shapes of the chains' state."""
+        """Set the kernel up without running it (a state resumed from a checkpoint): the
+        kernel's transition is defined by tracing its initialisation. Returns the shapes of
+        the chains' state."""
         w0 = jax.numpy.asarray(w0, float)
         return jax.eval_shape(self._init, (w0, w0[:, 0], w0),
                               jax.random.split(key, self.chains), args)
@@ -97,43 +95,11 @@ class Sampler:
 
         return self._over_chains(chain, (0, None))
 
-    def compile_ahead(self, dim: int, key: jax.Array, args: tuple, steps: int) -> None:
-        """Trace the program of `steps` transitions here and compile it in a background
-        thread, for chains of `dim` coordinates and arguments shaped like `args` (their
-        values do not matter: e.g. a MAP point not yet found), while the caller goes on
-        (the MAP); `run` waits for it.
-
-        On two cores the bundled job's sampler program took 30 s to compile after the
-        MAP's 16 s; XLA compiles without Python's lock, so the two overlap. The tracing
-        stays in the caller's thread: NumPyro's effect handlers are one global stack, and
-        a model traced in two threads at once sees the other's sites."""
-        if steps in self._runs or steps in self._ahead:
-            return
-        state = self.prepare(np.zeros((self.chains, dim)), key, args)
-        lowered = self._program(steps).lower(state, args)
-
-        def compile_it() -> None:
-            try:
-                self._runs[steps] = lowered.compile()
-            except Exception:  # run() then compiles it the ordinary way, and raises there
-                pass
-
-        self._ahead[steps] = threading.Thread(target=compile_it, daemon=True)
-        self._ahead[steps].start()
-
     def run(self, state, args: tuple, steps: int):
         """`steps` transitions of every chain: the new state and the draws."""
-        if steps in self._ahead:
-            self._ahead.pop(steps).join()
         if steps not in self._runs:
             self._runs[steps] = self._program(steps)
-        try:
-            state, out = self._runs[steps](state, args)
-        except TypeError:  # a program compiled ahead for arguments of another type
-            if isinstance(self._runs[steps], jax.stages.Compiled):
-                self._runs[steps] = self._program(steps)
-                return self.run(state, args, steps)
-            raise
+        state, out = self._runs[steps](state, args)
         return state, Draws(*(np.asarray(x) for x in jax.device_get(out)))
 
 

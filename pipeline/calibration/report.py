@@ -64,19 +64,6 @@ def _curves_call(prob, latent: dict):
     return program, (latent, prob.base, [scene for scene, _ in prob.groups])
 
 
-def compile_curves(prob, names: list[str], draws: int) -> None:
-    """Trace and compile the program of the posterior curves for `draws` draws of the
-    latent coordinates `names` now, before they exist: `run_job` calls it while the
-    sampler's program still compiles in the background, which on the bundled job with an
-    empty cache left one core idle for 15 s; the report's 10 s of compiling it then
-    overlap that wait."""
-    import jax
-
-    latent = {k: jax.ShapeDtypeStruct((draws,), np.float64) for k in names}
-    program, args = _curves_call(prob, latent)
-    program.lower(*args).compile()
-
-
 def build_datatree(prob, samples: dict, extra: dict, key):
     """ArviZ DataTree with posterior, sample_stats, log_likelihood, observed and predictive,
     and the fitted tests' curves of every draw (by test name: the mean per channel and the
