@@ -58,12 +58,6 @@ def _curves_program(spec, idx: tuple[tuple[int, ...], ...]):
                               name=f"curves {spec!r} {idx!r}"))
 
 
-def _curves_call(prob, latent: dict):
-    """`_curves_program`'s program for the problem `prob` and its arguments."""
-    program = _curves_program(prob.spec, tuple(tuple(i) for _, i in prob.groups))
-    return program, (latent, prob.base, [scene for scene, _ in prob.groups])
-
-
 def build_datatree(prob, samples: dict, extra: dict, key):
     """ArviZ DataTree with posterior, sample_stats, log_likelihood, observed and predictive,
     and the fitted tests' curves of every draw (by test name: the mean per channel and the
@@ -92,8 +86,8 @@ def build_datatree(prob, samples: dict, extra: dict, key):
     flat = {k: jnp.asarray(_flat(v)) for k, v in samples.items()}
     vals = model_values(flat)
 
-    program, args = _curves_call(prob, flat)
-    sims = program(*args)
+    program = _curves_program(spec, tuple(tuple(i) for _, i in prob.groups))
+    sims = program(flat, prob.base, [scene for scene, _ in prob.groups])
     canon = jax.vmap(lambda z: constrain(spec, z, prob.base))(
         {n: flat[f"z_{n}"] for n in spec.free})
     shape = lambda v: np.asarray(v).reshape((C, D, *np.asarray(v).shape[1:]))  # noqa: E731
