@@ -78,6 +78,13 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # undrained-both lode_hardening
           "kfs-undrained-lode_hardening": {"warmup": 600, "samples": 1500,
                                            "target_accept": 0.995},
+          # lead the set's whole-test LOO beside lode_hardening (13.9 +- 54 and 10.0 +- 9.0
+          # ahead of it) and failed at 300 + 300 in the compression coordinates (r-hat
+          # 1.059 / 1.070, ESS 26 / 48, divergent where TMU5 falls;
+          # run_undrained_lode_and_lode_saturation_300.log): the settings that passed it
+          "kfs-undrained-lode": {"warmup": 600, "samples": 1500, "target_accept": 0.995},
+          "kfs-undrained-lode_saturation": {"warmup": 600, "samples": 1500,
+                                            "target_accept": 0.995},
           # leads undrained-both's whole-test LOO (lode_hardening 45.6 +- 27.0 behind) and
           # failed at 300 + 300 (r-hat 1.022, ESS 166, 11 divergences): the settings that
           # passed lode_hardening on the same tests
