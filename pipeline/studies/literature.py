@@ -81,10 +81,16 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # lead the set's whole-test LOO beside lode_hardening (13.9 +- 54 and 10.0 +- 9.0
           # ahead of it) and failed at 300 + 300 in the compression coordinates (r-hat
           # 1.059 / 1.070, ESS 26 / 48, divergent where TMU5 falls;
-          # run_undrained_lode_and_lode_saturation_300.log): the settings that passed it
+          # run_undrained_lode_and_lode_saturation_300.log): the settings that passed it.
+          # lode_saturation passes; lode fails by 3 divergences (r-hat 1.003, ESS 493;
+          # run_undrained_lode_and_lode_saturation.log)
           "kfs-undrained-lode": {"warmup": 600, "samples": 1500, "target_accept": 0.995},
           "kfs-undrained-lode_saturation": {"warmup": 600, "samples": 1500,
                                             "target_accept": 0.995},
+          # then first in the set's whole-test LOO (8.4 +- 4.1 ahead of lode) from a run at
+          # 300 + 300 that failed (r-hat 1.040, ESS 46); at 300 + 300 lode and
+          # lode_hardening were 11.8 and 11.2 above their converged elpd_loo
+          "kfs-undrained-critical": {"warmup": 600, "samples": 1500, "target_accept": 0.995},
           # leads undrained-both's whole-test LOO (lode_hardening 45.6 +- 27.0 behind) and
           # failed at 300 + 300 (r-hat 1.022, ESS 166, 11 divergences): the settings that
           # passed lode_hardening on the same tests
