@@ -89,7 +89,8 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
                                             "target_accept": 0.995},
           # then first in the set's whole-test LOO (8.4 +- 4.1 ahead of lode) from a run at
           # 300 + 300 that failed (r-hat 1.040, ESS 46); at 300 + 300 lode and
-          # lode_hardening were 11.8 and 11.2 above their converged elpd_loo
+          # lode_hardening were 11.8 and 11.2 above their converged elpd_loo. Passes here
+          # (r-hat 1.0025, ESS 629), 13.3 below the short run (run_undrained_critical.log)
           "kfs-undrained-critical": {"warmup": 600, "samples": 1500, "target_accept": 0.995},
           # leads undrained-both's whole-test LOO (lode_hardening 45.6 +- 27.0 behind) and
           # failed at 300 + 300 (r-hat 1.022, ESS 166, 11 divergences): the settings that
