@@ -47,12 +47,17 @@ DRAINED_FIT = ("TMD2", "TMD4", "TMD7", "TMD9", "TMD12", "TMD14", "TMD17", "TMD19
                "TMD24")
 DRAINED_ALL = tuple(f"TMD{i}" for i in range(1, 26))
 SAMPLER = {"chains": 2, "warmup": 300, "samples": 300, "seed": 0}
+# the settings that passed a set's first variant, reused by those that followed it: the
+# undrained sets' (undrained-both lode_hardening), the oedometer set's (hardening), the
+# joint set's (hardening_nD_stable)
+UNDRAINED_PASSING = {"warmup": 600, "samples": 1500, "target_accept": 0.995}
+OEDOMETER_PASSING = {"warmup": 1000, "samples": 3000, "target_accept": 0.99}
+JOINT_PASSING = {"warmup": 400, "samples": 1200, "target_accept": 0.99}
 # jobs run longer, so that the best variant of a set can pass. lode_hardening: r-hat 1.013,
 # bulk ESS 226 at 300 + 300; 50 divergences at 600 + 600 on the alpha1-k_c ridge; 7 in the
 # tails at 600 + 1500 and target_accept 0.95 (r-hat 1.006, ESS 729). Drained alpha1 with
 # loose packing held as plastic: r-hat 1.022, ESS 184, no divergence at 300 + 300 in 405 s
-LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
-                                                "target_accept": 0.995},
+LONGER = {"kfs-undrained-both-lode_hardening": UNDRAINED_PASSING,
           "kfs-drained-alpha1": {"warmup": 300, "samples": 900},
           # 23 divergences at 0.8, at the narrow end of the alpha1-k_c ridge (not a wall);
           # at 0.95 none, ESS 286 in 900 draws per chain
@@ -60,15 +65,14 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # the oedometer set's best variant: ESS 106, r-hat 1.019 at 300 + 300; ESS 310 (c_h),
           # 3 divergences at 300 + 1500; 1 divergence at 300 + 3000 and 0.95, the chains'
           # step sizes 3x apart (an adaptation too short)
-          "kfs-oedometer-hardening": {"warmup": 1000, "samples": 3000, "target_accept": 0.99},
+          "kfs-oedometer-hardening": OEDOMETER_PASSING,
           # critical and lode lead the oedometer set's whole-test LOO (by 4.6 +- 0.8 over
           # hardening) and failed at 300 + 300 (ESS 231 and 201; 6 divergences for
           # critical): the settings that passed hardening on the same tests
-          "kfs-oedometer-critical": {"warmup": 1000, "samples": 3000, "target_accept": 0.99},
-          "kfs-oedometer-lode": {"warmup": 1000, "samples": 3000, "target_accept": 0.99},
+          "kfs-oedometer-critical": OEDOMETER_PASSING,
+          "kfs-oedometer-lode": OEDOMETER_PASSING,
           # leads the set's LOO by 2.2 +- 7.5 over critical; r-hat 1.021, ESS 94 at 300 + 300
-          "kfs-oedometer-lode_saturation": {"warmup": 1000, "samples": 3000,
-                                            "target_accept": 0.99},
+          "kfs-oedometer-lode_saturation": OEDOMETER_PASSING,
           # the compression-only undrained set's: r-hat 1.13, 78 divergences at 300 + 300;
           # the settings that sampled undrained-both lode_hardening to 1 divergence
           "kfs-undrained-hardening": {"warmup": 600, "samples": 1500, "target_accept": 0.99},
@@ -76,40 +80,34 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # log(lambda (1-kappa)) (2.5 min): 8 divergent, where the loose TMU5 falls by 564
           # (reports/kfs/run_undrained_lode_hardening_300.log): the settings that passed
           # undrained-both lode_hardening
-          "kfs-undrained-lode_hardening": {"warmup": 600, "samples": 1500,
-                                           "target_accept": 0.995},
+          "kfs-undrained-lode_hardening": UNDRAINED_PASSING,
           # lead the set's whole-test LOO beside lode_hardening (13.9 +- 54 and 10.0 +- 9.0
           # ahead of it) and failed at 300 + 300 in the compression coordinates (r-hat
           # 1.059 / 1.070, ESS 26 / 48, divergent where TMU5 falls;
           # run_undrained_lode_and_lode_saturation_300.log): the settings that passed it.
           # lode_saturation passes; lode fails by 3 divergences (r-hat 1.003, ESS 493;
           # run_undrained_lode_and_lode_saturation.log)
-          "kfs-undrained-lode": {"warmup": 600, "samples": 1500, "target_accept": 0.995},
-          "kfs-undrained-lode_saturation": {"warmup": 600, "samples": 1500,
-                                            "target_accept": 0.995},
+          "kfs-undrained-lode": UNDRAINED_PASSING,
+          "kfs-undrained-lode_saturation": UNDRAINED_PASSING,
           # then first in the set's whole-test LOO (8.4 +- 4.1 ahead of lode) from a run at
           # 300 + 300 that failed (r-hat 1.040, ESS 46); at 300 + 300 lode and
           # lode_hardening were 11.8 and 11.2 above their converged elpd_loo. Passes here
           # (r-hat 1.0025, ESS 629), 13.3 below the short run (run_undrained_critical.log)
-          "kfs-undrained-critical": {"warmup": 600, "samples": 1500, "target_accept": 0.995},
+          "kfs-undrained-critical": UNDRAINED_PASSING,
           # leads undrained-both's whole-test LOO (lode_hardening 45.6 +- 27.0 behind) and
           # failed at 300 + 300 (r-hat 1.022, ESS 166, 11 divergences): the settings that
           # passed lode_hardening on the same tests
-          "kfs-undrained-both-lode_saturation": {"warmup": 600, "samples": 1500,
-                                                 "target_accept": 0.995},
+          "kfs-undrained-both-lode_saturation": UNDRAINED_PASSING,
           # the energy's exponent freed on hardening: the settings that passed hardening
-          "kfs-oedometer-hardening_nD": {"warmup": 1000, "samples": 3000,
-                                         "target_accept": 0.99},
+          "kfs-oedometer-hardening_nD": OEDOMETER_PASSING,
           # failed at 300 + 300 (r-hat 1.040, ESS 51, 3 divergences); at 0.95 (hardening's
           # setting) one of the first 375 draws diverged; passes at 0.99 (77 min alone)
           "kfs-drained-hardening_nD": {"warmup": 300, "samples": 1500, "target_accept": 0.99},
           # both mechanisms: the settings that passed the oedometer and undrained-both sets
-          "kfs-oedometer-lode_saturation_nD": {"warmup": 1000, "samples": 3000,
-                                               "target_accept": 0.99},
+          "kfs-oedometer-lode_saturation_nD": OEDOMETER_PASSING,
           # passes at these settings (83 min alone on 2 cores; 12 divergent transitions in
           # the warmup, none in the draws)
-          "kfs-undrained-both-lode_saturation_nD": {"warmup": 600, "samples": 1500,
-                                                    "target_accept": 0.995},
+          "kfs-undrained-both-lode_saturation_nD": UNDRAINED_PASSING,
           # smooth near its MAP once the oedometer unloading is integrated in steps of
           # 2e-4 (reports/kfs/laplace_scan_joint_hardening_nD_step2e-4.log): the settings
           # that passed the drained and undrained-both sets, with a longer warmup. Stopped
@@ -127,8 +125,7 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # the yielding region of the draws above (models/variants/hardening_nd_stable.py):
           # the same settings with more draws (ESS 192 in 2 x 800 there), every yield held;
           # passes (r-hat 1.0037, ESS 411, no divergences; 83 min alone on 2 cores)
-          "kfs-joint-hardening_nD_stable": {"warmup": 400, "samples": 1200,
-                                            "target_accept": 0.99},
+          "kfs-joint-hardening_nD_stable": JOINT_PASSING,
           # the same with lode_saturation's Lode factor and bounded dilatancy, so that the
           # joint set is asked for extension (held out, 88 % above): the settings that
           # passed hardening_nD_stable on the same tests. With lambda sampled as log lambda,
@@ -137,13 +134,10 @@ LONGER = {"kfs-undrained-both-lode_hardening": {"warmup": 600, "samples": 1500,
           # 185 at the end of warmup, about 2.8 h for the draws on 2 cores (reports/kfs/
           # run_joint_lode_saturation_nD_stable_lambda1_ratio.log); with lambda1 relative to
           # lambda (1-kappa) too, 0.098/0.083 and 75 at 300 of 400 warmup (909 s)
-          "kfs-joint-lode_saturation_nD_stable": {"warmup": 400, "samples": 1200,
-                                                  "target_accept": 0.99},
+          "kfs-joint-lode_saturation_nD_stable": JOINT_PASSING,
           # the joint set's settings, for the same variants with extension fitted too
-          "kfs-joint-both-hardening_nD_stable": {"warmup": 400, "samples": 1200,
-                                                 "target_accept": 0.99},
-          "kfs-joint-both-lode_saturation_nD_stable": {"warmup": 400, "samples": 1200,
-                                                       "target_accept": 0.99}}
+          "kfs-joint-both-hardening_nD_stable": JOINT_PASSING,
+          "kfs-joint-both-lode_saturation_nD_stable": JOINT_PASSING}
 # jobs whose curves that yield are not always held as ideally plastic. In the joint
 # hardening_nD posterior the hold made a second mode, the three loosest drained tests held at
 # the yield edge from their points 21-25 of 30 on (reports/kfs/modes_joint_hardening_nD.log);
