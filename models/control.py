@@ -81,9 +81,17 @@ NEWTON_CONVERGED = 1e-8  # a Newton correction this small (relative to |v|) ends
 NEWTON_EXTRA = 8  # iterations allowed beyond a law's own count before the control fails
 
 
-def newton_until_converged(step, x: Array, iters: int) -> Array:
-    """`iters` Newton steps `x -> step(x)`, then more (at most `NEWTON_EXTRA`) until a
-    correction is below `NEWTON_CONVERGED` of `|x|`; no gradient flows through them.
+def newton_until_converged(step, x: Array, iters: int) -> tuple[Array, Array]:
+    """`iters` Newton steps `(x_new, det) = step(x)`, then more (at most `NEWTON_EXTRA`)
+    until a correction is below `NEWTON_CONVERGED` of `|x|`; no gradient flows through
+    them. Returns the last iterate and whether the Jacobian's determinant `det` changed
+    sign between iterates.
+
+    A sign change with no convergence means the iterates straddle a fold of the
+    residual, where its Jacobian is singular: no root lies between them, and Newton
+    jumps from one side to the other (a KFS drained test at its first point under
+    `lode` prior draws with a large `lambda1`: the relaxation driven by `|v_s|` outweighs
+    the elastic stiffness, and the radial stress falls whatever the radial rate).
 
     A fixed count was not enough where the rates change fast between stages (the first
     steps of a dense drained test: 3 warm-started iterations left a correction of 1e-6
@@ -96,18 +104,21 @@ def newton_until_converged(step, x: Array, iters: int) -> Array:
     consts = jax.lax.stop_gradient(consts)
 
     def body(carry):
-        k, x, _ = carry
-        x_new = f(x, *consts)
+        k, x, _, det_first, folded = carry
+        x_new, det = f(x, *consts)
         change = jnp.max(jnp.abs(x_new - x)) / (jnp.max(jnp.abs(x_new)) + 1e-300)
-        return k + 1, x_new, change
+        det_first = jnp.where(k == 0, det, det_first)
+        return k + 1, x_new, change, det_first, folded | (det * det_first < 0)
 
     def more(carry):
-        k, _, change = carry
+        k, _, change, _, _ = carry
         return (k < iters) | ((change > NEWTON_CONVERGED) & (k < iters + NEWTON_EXTRA))
 
     x = jax.lax.stop_gradient(x)
-    _, x, _ = jax.lax.while_loop(more, body, (0, x, jnp.asarray(jnp.inf, x.dtype)))
-    return jax.lax.stop_gradient(x)
+    one = jnp.ones((), x.dtype)
+    _, x, _, _, folded = jax.lax.while_loop(
+        more, body, (0, x, jnp.inf * one, one, jnp.asarray(False)))
+    return jax.lax.stop_gradient(x), folded
 
 
 def granular_temperature(v: Array, T_g_state: ArrayLike | None, p: Params) -> Array:
@@ -132,11 +143,14 @@ def solve_mixed(
     with `T_g` a state) is solved by one step. `guess` (e.g. the previous step's
     solution) replaces the linear starting point; a warm start then takes
     `newton_iters - 1` (at least 2).
-    Returns `(v2, step, det)`: `step` is the size of the last Newton correction relative
-    to `|v|`, the convergence measure (0 up to round-off for an affine condition); `det`
-    the determinant of the control's Jacobian there (1 with no unknown rate). Its sign
-    is the material's: it passes through zero where the controlled stiffness goes
-    singular, at the convexity limit (yield), which the integrator reports as such.
+    Returns `(v2, step, det, folded)`: `step` is the size of the last Newton correction
+    relative to `|v|`, the convergence measure (0 up to round-off for an affine
+    condition); `det` the determinant of the control's Jacobian there (1 with no unknown
+    rate). Its sign is the material's: it passes through zero where the controlled
+    stiffness goes singular, at the convexity limit (yield), which the integrator reports
+    as such. `folded`: the determinant changed sign between Newton's iterates, so where
+    `step` shows no convergence, no rates satisfy the control (a limit point of the
+    law under this control; `newton_until_converged`), not a slow iteration.
     """
     v_known = scene.prescribed_rate(t)
     unknown = jnp.array(scene.unknown)
@@ -153,23 +167,22 @@ def solve_mixed(
         # not differentiate the Jacobian (second derivatives of the stiffness)
         r, J = _value_and_jacobian(lambda x: residual(x, linear), v2)
         J = jax.lax.stop_gradient(J)
-        v_next = v2 - solve2(J, r)
-        return (v_next, J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]) if with_det else v_next
+        return v2 - solve2(J, r), J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
 
     v2 = jnp.where(unknown, 0.0, v_known)
+    folded = jnp.asarray(False)
     if affine:
-        v_prev = jax.lax.stop_gradient(step(v2, False))
-        v_new, det = step(v_prev, False, True)
+        v_prev = jax.lax.stop_gradient(step(v2, False)[0])
     else:
         if guess is None:
-            v2 = jax.lax.stop_gradient(step(v2, True))  # the linear law's solution
+            v2 = jax.lax.stop_gradient(step(v2, True)[0])  # the linear law's solution
         else:
             v2 = jax.lax.stop_gradient(jnp.where(unknown, guess, v_known))
         iters = newton_iters if guess is None else max(2, newton_iters - 1)
-        v_prev = newton_until_converged(lambda x: step(x, False), v2, iters - 1)
-        v_new, det = step(v_prev, False, True)
+        v_prev, folded = newton_until_converged(lambda x: step(x, False), v2, iters - 1)
+    v_new, det = step(v_prev, False)
     scale = jnp.max(jnp.abs(v_new)) + 1e-300
-    return v_new, jnp.max(jnp.abs(v_new - v_prev)) / scale, det
+    return v_new, jnp.max(jnp.abs(v_new - v_prev)) / scale, det, folded
 
 
 def solve_velocity(
@@ -184,12 +197,13 @@ def solve_velocity(
 ) -> tuple[Array, Array, Array]:
     """GSH's control: `solve_mixed` with the rate of `sigma^s(u, rho)` (module docstring).
 
-    Returns `(v2, T_g, step, det)`.
+    Returns `(v2, T_g, step, det, folded)`.
     """
     terms = scene.terms
     if not any(scene.unknown):
         v2 = scene.prescribed_rate(t)
-        return v2, granular_temperature(expand(v2), T_g_state, p), jnp.zeros(()), jnp.ones(())
+        return (v2, granular_temperature(expand(v2), T_g_state, p), jnp.zeros(()),
+                jnp.ones(()), jnp.asarray(False))
     a = rates.effective_a(p, terms)
     sig_e, K, k_rho = stress_part_jacobian(u, rho, p, terms)
 
@@ -208,6 +222,6 @@ def solve_velocity(
         T_g = jnp.asarray(0.0) if linear else granular_temperature(expand(v2), T_g_state, p)
         return stress_rate(v2, T_g)
 
-    v2, rel_step, det = solve_mixed(t, scene, law, newton_iters, guess,
-                                    affine=T_g_state is not None)
-    return v2, granular_temperature(expand(v2), T_g_state, p), rel_step, det
+    v2, rel_step, det, folded = solve_mixed(t, scene, law, newton_iters, guess,
+                                            affine=T_g_state is not None)
+    return v2, granular_temperature(expand(v2), T_g_state, p), rel_step, det, folded

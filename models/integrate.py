@@ -206,21 +206,22 @@ def _unpack(y: Array, dynamic: bool):
 
 
 def _rates(t, y, p: Params, scene: Scene, solver: SolverConfig, guess=None):
-    """State rates and the control's solution `(v2, T_g, rel_step, det)` at `(t, y)`."""
+    """State rates and the control's solution `(v2, T_g, rel_step, det, folded)` at
+    `(t, y)` (`control.solve_mixed`)."""
     u, rho, T_g = _unpack(y, scene.terms.dynamic)
-    v2, T_used, rel_step, det = solve_velocity(t, u, rho, T_g, p, scene,
-                                               newton_iters(solver, scene), guess)
+    control = solve_velocity(t, u, rho, T_g, p, scene, newton_iters(solver, scene), guess)
+    v2, T_used = control[0], control[1]
     v = expand(v2)
     du = rates.elastic_strain_rate(u, v, rho, T_used, p, scene.terms)
     parts = [reduce(du), rates.density_rate(rho, v)[None], v2]
     if scene.terms.dynamic:
         parts.append(rates.Tg_rate(T_g, rho, v, p, scene.terms)[None])
-    return jnp.concatenate(parts), (v2, T_used, rel_step, det)
+    return jnp.concatenate(parts), control
 
 
 def _observe(y, control, p: Params, scene: Scene):
     """Outputs and failure flags at one saved state, given the control's solution there."""
-    v2, T_used, rel_step, _ = control
+    v2, T_used, rel_step, _, folded = control
     u, rho, _ = _unpack(y, scene.terms.dynamic)
     sig = rates.stress(u, rho, T_used, expand(v2), p, scene.terms)
     s_r, s_a = sig[0], sig[2]
@@ -238,7 +239,8 @@ def _observe(y, control, p: Params, scene: Scene):
     packed = rho >= p.rho_cp * (1.0 - CLOSE_PACKING_TOL)
     # between rho*_lp and rho_lp B1 is defined but w1 is not jointly convex in (rho, Delta)
     loose = contact & (rho < p.rho_lp)
-    flags = jnp.stack([packed, ~finite, ~contact, min_eig <= 0, rel_step > CONTROL_TOL, loose])
+    flags = jnp.stack([packed, ~finite, ~contact, min_eig <= 0,
+                       (rel_step > CONTROL_TOL) & ~folded, loose, (rel_step > CONTROL_TOL) & folded])
     return out, flags
 
 
@@ -273,19 +275,21 @@ def _hypo_rates(t, y, hp, scene: Scene, solver: SolverConfig, guess=None):
         return y[0:2], reduce(hypoplastic.stress_rate(sigma, e, expand(v2), hp, linear))
 
     if any(scene.unknown):
-        v2, rel_step, det = solve_mixed(t, scene, law, newton_iters(solver, scene), guess)
+        v2, rel_step, det, folded = solve_mixed(t, scene, law, newton_iters(solver, scene),
+                                                guess)
     else:
-        v2, rel_step, det = scene.prescribed_rate(t), jnp.zeros(()), jnp.ones(())
+        v2, rel_step, det, folded = (scene.prescribed_rate(t), jnp.zeros(()), jnp.ones(()),
+                                     jnp.asarray(False))
     v = expand(v2)
     dy = jnp.concatenate([reduce(hypoplastic.stress_rate(sigma, e, v, hp)),
                           hypoplastic.void_ratio_rate(e, v)[None], v2])
-    return dy, (v2, jnp.zeros(()), rel_step, det)
+    return dy, (v2, jnp.zeros(()), rel_step, det, folded)
 
 
 def _hypo_observe(y, control, hp, scene: Scene):
     """Outputs and failure flags of a hypoplastic state (GSH's `T_g`, `Delta`, `u_s`,
     `min_eig` are 0: the model has none)."""
-    rel_step = control[2]
+    rel_step, folded = control[2], control[4]
     s_r, s_a, e = y[0], y[1], y[2]
     p_mean = (s_a + 2.0 * s_r) / 3.0
     _, _, e_d = hypoplastic.limit_void_ratios(p_mean, hp)
@@ -297,14 +301,15 @@ def _hypo_observe(y, control, hp, scene: Scene):
     contact = (s_r > 0) & (s_a > 0)
     packed = e <= e_d
     no = jnp.asarray(False)
-    flags = jnp.stack([packed, ~finite, ~contact, no, rel_step > CONTROL_TOL, no])
+    flags = jnp.stack([packed, ~finite, ~contact, no, (rel_step > CONTROL_TOL) & ~folded, no,
+                       (rel_step > CONTROL_TOL) & folded])
     return out, flags
 
 
 CLOSE_PACKING_TOL = 1e-10
 CONTROL_TOL = 1e-6  # the control's last Newton correction relative to |v| (solve_mixed)
 _FLAG_STATUS = (Status.CLOSE_PACKING, Status.NONFINITE, Status.LOST_CONTACT, Status.YIELD,
-                Status.CONTROL, Status.LOOSE)
+                Status.CONTROL, Status.LOOSE, Status.LIMIT)
 _HYPO_FLAG_STATUS = (Status.DENSEST, *_FLAG_STATUS[1:])
 
 
@@ -314,14 +319,18 @@ NEAR_SINGULAR = 0.1  # |det| of the control's Jacobian against its start's (1e-2
 def _stage_failure(dy: Array, control, det0: Array, singular_status: int) -> Array:
     """Status of one evaluation of the rates: the control's Jacobian changed sign (or
     vanished: the controlled stiffness went singular), the rates are not finite, or the
-    control did not converge; `Status.OK` otherwise."""
-    rel_step, det = control[2], control[3]
+    control did not converge, with no rates to find (`LIMIT`: Newton's iterates
+    straddled a sign change of that Jacobian) or without that sign (`CONTROL`);
+    `Status.OK` otherwise."""
+    rel_step, det, folded = control[2], control[3], control[4]
     # Newton stalls as the controlled stiffness vanishes, a step before its sign changes
     # (a dense drained test at 10 Pa, in the short first steps): that is the yield too
     vanishing = (rel_step > CONTROL_TOL) & (jnp.abs(det) < NEAR_SINGULAR * jnp.abs(det0))
     return jnp.where(~(det * det0 > 0) | vanishing, singular_status,
                      jnp.where(~jnp.all(jnp.isfinite(dy)), Status.NONFINITE,
-                               jnp.where(rel_step > CONTROL_TOL, Status.CONTROL, Status.OK)))
+                               jnp.where(rel_step > CONTROL_TOL,
+                                         jnp.where(folded, Status.LIMIT, Status.CONTROL),
+                                         Status.OK)))
 
 
 # the first output interval is stepped in FIRST_PIECES + 1 pieces of 1/32, 1/32, 1/16, ...,

@@ -116,12 +116,13 @@ YIELD_EDGES = ("plastic", "reject")
 # rates there (a limit point in a mixed stress-strain control), or a dilating specimen at
 # random loose packing (below rho_lp w1 is not jointly convex in (rho, Delta): it cannot
 # loosen further, so the curve goes on at constant volume and stress, a critical state at
-# rho_lp)
+# rho_lp; `Status.LIMIT` names a control with no rates where Newton's iterates straddle
+# the sign change of its stiffness, `Status.CONTROL` one that found no convergence)
 # ... or a step too stiff for RK4 (`Status.STIFF`): the variants whose rates grow as
 # 1/Delta relax ever faster as a loose undrained specimen liquefies, and the exact
 # solution goes on to p' = q = 0 (Kvaerno5 at rtol 1e-7 on KFS TMU11,
 # tests/test_status.py); near the yield edge the stages see the vanishing stiffness first
-PLASTIC = (Status.YIELD, Status.CONTROL, Status.LOOSE, Status.STIFF)
+PLASTIC = (Status.YIELD, Status.CONTROL, Status.LOOSE, Status.STIFF, Status.LIMIT)
 
 
 def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:

@@ -20,6 +20,7 @@ class Status(IntEnum):
     LOOSE = 9  # density between rho*_lp and rho_lp: w1 not jointly convex in (rho, Delta)
     STIFF = 10  # a fixed step too long for the state's fastest relaxation: RK4 unstable
     EXPONENT = 11  # n_D != 1/2 in a scene compiled without the energy's exponent
+    LIMIT = 12  # no rates satisfy the control: Newton straddles a fold of the control
 
     @property
     def message(self) -> str:
@@ -41,4 +42,8 @@ class Status(IntEnum):
                           "be unstable: more substeps or an adaptive solver)",
             Status.EXPONENT: "the parameters set n_D other than 1/2, but the scene was built "
                              "for the seed's sqrt(Delta) energy (terms.exponent = true)",
+            Status.LIMIT: "no rates satisfy the control: the controlled tangent stiffness "
+                          "changes sign between the rates tried (a limit point of the "
+                          "response under this control, e.g. relaxation outweighing "
+                          "elasticity), not a slow iteration",
         }[self]

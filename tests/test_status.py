@@ -239,6 +239,84 @@ def test_control_converges_at_the_start_of_a_dense_drained_test():
     np.testing.assert_allclose(np.asarray(res.q), np.asarray(tight.q), rtol=1e-9)
 
 
+def _piecewise_law(scene, E: float, C: float, g: float):
+    """A law whose radial stress rate is `E (v_r - v_a) - C |v_r - v_a| - g` (kPa/s)
+    and which holds the controlled stress on its target: a kink at `v_r = v_a` like
+    GSH's `|v_s|`, with a root `v_a + g / (E - C)` where `E > C` and none where
+    `|E| < C` (both slopes fall away from a peak below zero)."""
+    target = scene.program.target_and_rate(0.0)[0]
+    v_a = float(scene.prescribed_rate(0.0)[1])
+
+    def law(v2, linear):
+        d = v2[0] - v_a
+        rate = E * d - (0.0 if linear else C) * jnp.abs(d) - g
+        return target, jnp.stack([rate, 0.0])
+
+    return law, v_a
+
+
+@pytest.mark.parametrize("E, C, folds", [(3.0, 1.0, False), (0.5, 2.0, True)])
+def test_newton_names_a_control_with_no_rates(E, C, folds):
+    """`solve_mixed` says whether its iterates straddled a sign change of the control's
+    Jacobian: on a control with a root it converges to the closed form and says no; on
+    one whose residual peaks below zero Newton jumps across the kink without converging
+    and says so (the integrator then reports `LIMIT`, not a slow `CONTROL`)."""
+    from models.control import solve_mixed
+    from models.integrate import CONTROL_TOL
+
+    scene = models.make_scene("drained_triaxial", 100.0, 0.8, n=11)
+    g = 1e-5
+    law, v_a = _piecewise_law(scene, E, C, g)
+    v2, step, det, folded = solve_mixed(0.0, scene, law, newton_iters=4)
+    assert bool(folded) == folds
+    if folds:
+        assert float(step) > CONTROL_TOL
+    else:
+        assert float(step) < 1e-12
+        np.testing.assert_allclose(float(v2[0]), v_a + g / (E - C), rtol=1e-12)
+
+
+def test_a_drained_start_with_no_radial_rate_is_a_limit():
+    """A `kfs-joint-lode` prior draw (large `lambda1`, `lambda`) on TMD2: at the
+    isotropic start the compaction driven by `|v_s|` outweighs the elastic stiffness,
+    and the radial stress falls whatever the radial rate. The curve ends at its first
+    point as `LIMIT` (it was `CONTROL`, 'did not converge', before). Independently of
+    the control's Jacobian: the radial stress rate by finite differences of the static
+    stress along the state rates is negative on a grid of radial rates about `v_a`."""
+    from models import energy, rates, transport
+    from models.control import elastic_stress_part
+    from models.integrate import initial_Delta
+
+    values = {"B0": 7675653321.776189, "xi": 0.6505349485793539, "lambda": 225.16164840263923,
+              "lambda1": 98.38658912771183, "alpha1": 7.005724358933259,
+              "h_c": 4340593376.579458, "k_c": 4.913940381154454,
+              "kappa": 0.2221247276337556, "alpha": 0.78, "rho_cp": 1580.2,
+              "rho_lp": 1290.2}
+    p = models.families.make("lode", values)
+    scene = models.make_scene("drained_triaxial", 100.133, 0.9753, eps_a_max=0.3, n=31,
+                              terms=models.Terms(model="lode"))
+    res = models.simulate(p, scene, models.SolverConfig("rk4", substeps=5))
+    assert Status(int(res.status)) == Status.LIMIT and int(res.fail_index) == 0
+    u = -float(initial_Delta(p, scene)) / 3.0 * jnp.ones(3)
+    rho = scene.rho0
+    v_a = float(scene.prescribed_rate(0.0)[1])
+    dt = 1e-3
+
+    @jax.jit
+    @jax.vmap
+    def radial_rate(v_r):
+        v = jnp.stack([v_r, v_r, v_a])
+        du = rates.elastic_strain_rate(u, v, rho, transport.Tg_stationary(v, p), p, scene.terms)
+        after = elastic_stress_part(u + dt * du, rho + dt * rates.density_rate(rho, v), p,
+                                    scene.terms)
+        return (after[0] - elastic_stress_part(u, rho, p, scene.terms)[0]) / dt
+
+    grid = v_a + np.abs(v_a) * np.linspace(-4.0, 4.0, 81)
+    assert float(jnp.max(radial_rate(jnp.asarray(grid)))) < 0.0
+    assert float(energy.min_eigenvalue_axisymmetric(
+        energy.principal_response(u, rho, p, False, False))) > 0  # convex: not a yield
+
+
 def test_stiffness_estimate_is_exact_on_a_linear_relaxation():
     """On `y' = -r y` the three first RK4 stages give `h r` exactly (the estimate's
     derivation, `integrate.stiffness`); the fast rate of a two-rate system dominates."""

@@ -119,7 +119,7 @@ def response(model: str, params, sig2: np.ndarray, e: float,
         u = gsh_elastic_state(params, sig2, rho)
 
         def solve(scene, guess=None):
-            v2, _, step, _ = solve_velocity(0.0, u, rho, None, params, scene, newton_iters=30,
+            v2, _, step, _, _ = solve_velocity(0.0, u, rho, None, params, scene, newton_iters=30,
                                          guess=guess)
             return v2, step
 
