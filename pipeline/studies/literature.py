@@ -103,6 +103,9 @@ LONGER = {"kfs-undrained-both-lode_hardening": UNDRAINED_PASSING,
           # failed at 300 + 300 (r-hat 1.040, ESS 51, 3 divergences); at 0.95 (hardening's
           # setting) one of the first 375 draws diverged; passes at 0.99 (77 min alone)
           "kfs-drained-hardening_nD": {"warmup": 300, "samples": 1500, "target_accept": 0.99},
+          # the baseline on the set with the targets: r-hat 1.061, ESS 62, 2
+          # divergences at 300 + 300 (322 s of sampling); no hypoplastic run had passed
+          "kfs-drained-hypoplastic": {"warmup": 600, "samples": 1500, "target_accept": 0.95},
           # both mechanisms: the settings that passed the oedometer and undrained-both sets
           "kfs-oedometer-lode_saturation_nD": OEDOMETER_PASSING,
           # passes at these settings (83 min alone on 2 cores; 12 divergent transitions in
