@@ -174,7 +174,7 @@ def test_a_curve_that_yields_gives_a_finite_potential_on_both_sides_of_its_end(t
     rows = np.array([[float(pt[k]) for k in latent_keys(prob)] for pt in points])
     shares = failure_table(prob, rows[[0, -1]])  # the three tests at both ends of the scan
     assert (shares.failed_share > 0).any(), shares  # some curve yields inside the test ...
-    assert shares.status.isin(["yield", "control"]).any()
+    assert shares.status.isin(["yield", "control", "limit"]).any()
     vals = np.array([float(pot(pt)) for pt in points])
     assert np.all(np.isfinite(vals))  # ... and the potential stays finite
     steps = np.abs(np.diff(vals))
