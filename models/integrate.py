@@ -472,8 +472,9 @@ def simulate(p: Params | hypoplastic.HypoParams, scene: Scene,
     y0, scale, init_ok = _initial(p, scene)
     rates_fn, observe_fn = (_hypo_rates, _hypo_observe) if scene.terms.hypoplastic else (
         _rates, _observe)
-    # a singular control is GSH's yield (the convexity limit); hypoplasticity has none
-    singular_status = Status.CONTROL if scene.terms.hypoplastic else Status.YIELD
+    # a singular control is GSH's yield (the convexity limit); hypoplasticity has no
+    # energy, and there it is a limit point of the response under this control
+    singular_status = Status.LIMIT if scene.terms.hypoplastic else Status.YIELD
     table = jnp.array(_HYPO_FLAG_STATUS if scene.terms.hypoplastic else _FLAG_STATUS)
     ts = scene.times
     n = scene.n
