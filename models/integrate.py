@@ -239,8 +239,9 @@ def _observe(y, control, p: Params, scene: Scene):
     packed = rho >= p.rho_cp * (1.0 - CLOSE_PACKING_TOL)
     # between rho*_lp and rho_lp B1 is defined but w1 is not jointly convex in (rho, Delta)
     loose = contact & (rho < p.rho_lp)
-    flags = jnp.stack([packed, ~finite, ~contact, min_eig <= 0,
-                       (rel_step > CONTROL_TOL) & ~folded, loose, (rel_step > CONTROL_TOL) & folded])
+    unsolved = rel_step > CONTROL_TOL
+    flags = jnp.stack([packed, ~finite, ~contact, min_eig <= 0, unsolved & ~folded, loose,
+                       unsolved & folded])
     return out, flags
 
 

@@ -275,7 +275,8 @@ def plot_predictions(preds: list[dict], fitted: set[str], which: int, title: str
 
 
 STATUS_COLOURS = {"ok": "C2", "yield": "C1", "close_packing": "C4", "control": "C3",
-                  "limit": "C6", "nonfinite": "k", "lost_contact": "C5", "max_steps": "C7", "solver": "C8"}
+                  "limit": "C6", "nonfinite": "k", "lost_contact": "C5", "max_steps": "C7",
+                  "solver": "C8"}
 
 
 def plot_stability(df: pd.DataFrame, path: str | Path) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
+from types import SimpleNamespace
 
 import arviz as az
 import numpy as np
@@ -320,6 +321,31 @@ def test_merge_comparison_keeps_other_models_and_pairs_the_standard_error(tmp_pa
     # the point-wise row stands alone: first of its unit, no difference to anything
     assert out.loc["seed", "loo_unit"] == "point" and out.loc["seed", "rank"] == 0
     assert out.loc["seed", "elpd_diff"] == 0.0
+    # a model rerun now without a posterior (stuck) loses its old row of a posterior
+    rerun = merge_comparison(old, new, tmp_path, ran=[("drained", "hypoplastic"),
+                                                     ("drained", "friction")])
+    assert "friction" not in set(rerun.model) and "alpha1" in set(rerun.model)
+
+
+def test_a_job_that_gets_no_posterior_leaves_only_its_evidence(tmp_path, monkeypatch):
+    """A rerun that is stuck replaces the folder of the posterior it had: no earlier
+    `metrics.csv` or `params_fitted.json` stays to be read as this job's."""
+    from pipeline.calibration import infer
+    from pipeline.studies.literature import failed_job
+
+    dest = tmp_path / "kfs-drained-seed"
+    dest.mkdir()
+    for f in ("metrics.csv", "params_fitted.json", "report.html"):
+        (dest / f).write_text("of an earlier run")
+    monkeypatch.setattr(infer, "build_problem", lambda job: SimpleNamespace(spec=None))
+    monkeypatch.setattr(infer, "latent_keys", lambda prob: [])
+    monkeypatch.setattr(infer, "prior_draws", lambda *a: None)
+    monkeypatch.setattr(infer, "failure_table",
+                        lambda prob, draws: pd.DataFrame({"test": ["TMD2"], "failed_share": [1.0]}))
+    row = failed_job("kfs-drained-seed", SimpleNamespace(model="seed", seed=0),
+                     "x: NUTS is stuck, no posterior returned: ...", dest)
+    assert row["verdict"] == "failed: stuck sampler"
+    assert sorted(p.name for p in dest.iterdir()) == ["prior_failures.csv"]
 
 
 def test_kfold_refits_the_high_k_tests_without_them_and_sums_by_test(tmp_path, monkeypatch):

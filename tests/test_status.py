@@ -267,7 +267,7 @@ def test_newton_names_a_control_with_no_rates(E, C, folds):
     scene = models.make_scene("drained_triaxial", 100.0, 0.8, n=11)
     g = 1e-5
     law, v_a = _piecewise_law(scene, E, C, g)
-    v2, step, det, folded = solve_mixed(0.0, scene, law, newton_iters=4)
+    v2, step, _, folded = solve_mixed(0.0, scene, law, newton_iters=4)
     assert bool(folded) == folds
     if folds:
         assert float(step) > CONTROL_TOL

@@ -27,6 +27,7 @@ Choices that are not fitted (stated in the jobs and the report):
 from __future__ import annotations
 
 import json
+import shutil
 from functools import partial
 from pathlib import Path
 from types import SimpleNamespace
@@ -446,7 +447,10 @@ def failed_job(name: str, job, reason: str, dest: Path) -> dict:
 
     prob = build_problem(job)
     tab = failure_table(prob, prior_draws(prob.spec, latent_keys(prob), 256, job.seed))
-    dest.mkdir(parents=True, exist_ok=True)
+    # an earlier run's report in the folder would be read as this job's (by_test,
+    # median_checks): the folder holds this run's evidence only
+    shutil.rmtree(dest, ignore_errors=True)
+    dest.mkdir(parents=True)
     atomic_write(dest / "prior_failures.csv", lambda t: tab.to_csv(t, index=False))
     return {"job": name, "model": job.model, "set": JOBS[name][0],
             "verdict": "failed: stuck sampler" if "NUTS is stuck" in reason
@@ -454,8 +458,13 @@ def failed_job(name: str, job, reason: str, dest: Path) -> dict:
             "prior_draws_all_tests_ok": None}
 
 
-def merge_comparison(old: pd.DataFrame, new: pd.DataFrame, dest: Path) -> pd.DataFrame:
+def merge_comparison(old: pd.DataFrame, new: pd.DataFrame, dest: Path,
+                     ran: list[tuple[str, str]] | None = None) -> pd.DataFrame:
     """`comparison.csv` rows of this run beside the existing rows of models not run now.
+
+    `ran` names the `(set, model)` of every job run now (default: those in `new`): a job
+    rerun now that got no posterior (stuck, no finite start) has no row in `new`, and its
+    old row, of a posterior it no longer has, goes too.
 
     Ranks and `elpd_diff` are recomputed per set from `elpd_loo`; the standard error of a
     difference (`dse`) is the paired one, `sqrt(n var(elpd_i - elpd_j))`, where both jobs'
@@ -463,9 +472,9 @@ def merge_comparison(old: pd.DataFrame, new: pd.DataFrame, dest: Path) -> pd.Dat
     are ranked only against rows of the same `loo_unit` (`test`; `point` for tables of
     earlier versions): ELPDs over different units are not comparable.
     """
-    if len(new) and len(old):
-        old = old[~old.set_index(["set", "model"]).index.isin(
-            new.set_index(["set", "model"]).index)]
+    ran = list(zip(new.set, new.model, strict=True)) if ran is None and len(new) else ran
+    if ran and len(old):
+        old = old[~pd.MultiIndex.from_frame(old[["set", "model"]]).isin(ran)]
     both = pd.concat([old, new], ignore_index=True)
     both["loo_unit"] = (both["loo_unit"] if "loo_unit" in both else pd.Series(
         index=both.index, dtype=object)).fillna("point")
@@ -741,7 +750,7 @@ def run(out: str | Path | None = None, only: list[str] | None = None, reuse: boo
         table = _kept_rows(dest / "jobs.csv", table, list(table.job))
         if (dest / "comparison.csv").is_file():
             old_cmp = pd.read_csv(dest / "comparison.csv")
-    cmp = merge_comparison(old_cmp, new_cmp, dest)
+    cmp = merge_comparison(old_cmp, new_cmp, dest, ran=[JOBS[n] for n in names])
     atomic_write(dest / "jobs.csv", lambda t: table.to_csv(t, index=False))
     atomic_write(dest / "comparison.csv", lambda t: cmp.to_csv(t, index=False))
     atomic_write(dest / "index.html", lambda t: t.write_text(index_html(table, cmp)))
