@@ -107,6 +107,10 @@ LONGER = {"kfs-undrained-both-lode_hardening": UNDRAINED_PASSING,
           # the baseline on the set with the targets: r-hat 1.061, ESS 62, 2
           # divergences at 300 + 300 (322 s of sampling); no hypoplastic run had passed
           "kfs-drained-hypoplastic": {"warmup": 600, "samples": 1500, "target_accept": 0.95},
+          # leads the compression-only undrained set's whole-test LOO (70 +- 110 ahead of
+          # lode) from a run that failed at 300 + 300 (r-hat 1.022, ESS 192, 4 divergent;
+          # 216 s of sampling): the settings that passed the set's GSH variants
+          "kfs-undrained-hypoplastic": UNDRAINED_PASSING,
           # both mechanisms: the settings that passed the oedometer and undrained-both sets
           "kfs-oedometer-lode_saturation_nD": OEDOMETER_PASSING,
           # passes at these settings (83 min alone on 2 cores; 12 divergent transitions in
