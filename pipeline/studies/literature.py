@@ -111,6 +111,12 @@ LONGER = {"kfs-undrained-both-lode_hardening": UNDRAINED_PASSING,
           # lode) from a run that failed at 300 + 300 (r-hat 1.022, ESS 192, 4 divergent;
           # 216 s of sampling): the settings that passed the set's GSH variants
           "kfs-undrained-hypoplastic": UNDRAINED_PASSING,
+          # the other baselines at their sets' passing settings (at 300 + 300: joint-both
+          # ESS 124, joint r-hat 1.036, oedometer 73 divergent; 80-280 s of sampling each).
+          # drained hypoplastic passed at 600 + 1500, 0.95 in 6 min
+          "kfs-joint-both-hypoplastic": JOINT_PASSING,
+          "kfs-joint-hypoplastic": JOINT_PASSING,
+          "kfs-oedometer-hypoplastic": OEDOMETER_PASSING,
           # both mechanisms: the settings that passed the oedometer and undrained-both sets
           "kfs-oedometer-lode_saturation_nD": OEDOMETER_PASSING,
           # passes at these settings (83 min alone on 2 cores; 12 divergent transitions in
