@@ -217,6 +217,14 @@ def test_a_curve_that_dilates_to_loose_packing_is_continued_as_plastic():
     assert np.isfinite(g) and abs(g - fd) < 1e-4 * abs(fd), (g, fd)
 
 
+def _kfs_drained(model: str, values: dict, p0_kpa: float, e0: float, eps_a_max: float):
+    """A KFS drained test under `model` at `values` (RK4, 5 substeps, 31 points)."""
+    p = models.families.make(model, values)
+    scene = models.make_scene("drained_triaxial", p0_kpa, e0, eps_a_max=eps_a_max, n=31,
+                              terms=models.Terms(model=model))
+    return p, scene, models.simulate(p, scene, models.SolverConfig("rk4", substeps=5))
+
+
 def test_control_converges_at_the_start_of_a_dense_drained_test():
     """Found next to the posterior mode of `kfs-drained-hardening`: at these values
     three warm-started Newton iterations left a correction above the control's
@@ -229,11 +237,7 @@ def test_control_converges_at_the_start_of_a_dense_drained_test():
               "h_c": 1025844831.2900159, "c_h": 5.900708509500854,
               "lambda1": 12.721326955169692, "alpha": 0.78, "rho_cp": 1580.2,
               "rho_lp": 1290.2}
-    p = models.families.make("hardening", values)
-    scene = models.make_scene("drained_triaxial", 99.9, 0.7351, eps_a_max=0.2447, n=31,
-                              terms=models.Terms(model="hardening"))
-    solver = models.SolverConfig("rk4", substeps=5)
-    res = models.simulate(p, scene, solver)
+    p, scene, res = _kfs_drained("hardening", values, 99.9, 0.7351, 0.2447)
     assert Status(int(res.status)) == Status.OK
     tight = models.simulate(p, scene, models.SolverConfig("rk4", substeps=5, newton_iters=12))
     np.testing.assert_allclose(np.asarray(res.q), np.asarray(tight.q), rtol=1e-9)
@@ -292,10 +296,7 @@ def test_a_drained_start_with_no_radial_rate_is_a_limit():
               "h_c": 4340593376.579458, "k_c": 4.913940381154454,
               "kappa": 0.2221247276337556, "alpha": 0.78, "rho_cp": 1580.2,
               "rho_lp": 1290.2}
-    p = models.families.make("lode", values)
-    scene = models.make_scene("drained_triaxial", 100.133, 0.9753, eps_a_max=0.3, n=31,
-                              terms=models.Terms(model="lode"))
-    res = models.simulate(p, scene, models.SolverConfig("rk4", substeps=5))
+    p, scene, res = _kfs_drained("lode", values, 100.133, 0.9753, 0.3)
     assert Status(int(res.status)) == Status.LIMIT and int(res.fail_index) == 0
     u = -float(initial_Delta(p, scene)) / 3.0 * jnp.ones(3)
     rho = scene.rho0
