@@ -133,7 +133,7 @@ def solve_mixed(
     newton_iters: int = 4,
     guess: Array | None = None,
     affine: bool = False,
-) -> tuple[Array, Array]:
+) -> tuple[Array, Array, Array, Array]:
     """The velocity gradient `(v_r, v_a)` that satisfies the scene's control, for any law.
 
     `law(v2, linear)` returns the (radial, axial) stress and its rate for the rates `v2`
@@ -194,7 +194,7 @@ def solve_velocity(
     scene: Scene,
     newton_iters: int = 4,
     guess: Array | None = None,
-) -> tuple[Array, Array, Array]:
+) -> tuple[Array, Array, Array, Array, Array]:
     """GSH's control: `solve_mixed` with the rate of `sigma^s(u, rho)` (module docstring).
 
     Returns `(v2, T_g, step, det, folded)`.
