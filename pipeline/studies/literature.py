@@ -117,7 +117,6 @@ LONGER = {"kfs-undrained-both-lode_hardening": UNDRAINED_PASSING,
           "kfs-joint-both-hypoplastic": JOINT_PASSING,
           "kfs-joint-hypoplastic": JOINT_PASSING,
           "kfs-oedometer-hypoplastic": OEDOMETER_PASSING,
-          "kfs-undrained-both-hypoplastic": UNDRAINED_PASSING,
           # both mechanisms: the settings that passed the oedometer and undrained-both sets
           "kfs-oedometer-lode_saturation_nD": OEDOMETER_PASSING,
           # passes at these settings (83 min alone on 2 cores; 12 divergent transitions in
