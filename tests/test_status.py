@@ -218,8 +218,10 @@ def test_a_curve_that_dilates_to_loose_packing_is_continued_as_plastic():
 
 
 def _kfs_drained(model: str, values: dict, p0_kpa: float, e0: float, eps_a_max: float):
-    """A KFS drained test under `model` at `values` (RK4, 5 substeps, 31 points)."""
-    p = models.families.make(model, values)
+    """A KFS drained test under `model` at `values` and the KFS jobs' fixed `alpha`,
+    `rho_cp`, `rho_lp` (RK4, 5 substeps, 31 points)."""
+    p = models.families.make(model, {"alpha": 0.78, "rho_cp": 1580.2, "rho_lp": 1290.2,
+                                     **values})
     scene = models.make_scene("drained_triaxial", p0_kpa, e0, eps_a_max=eps_a_max, n=31,
                               terms=models.Terms(model=model))
     return p, scene, models.simulate(p, scene, models.SolverConfig("rk4", substeps=5))
@@ -235,8 +237,7 @@ def test_control_converges_at_the_start_of_a_dense_drained_test():
     values = {"B0": 9096616915.501474, "xi": 1.5137312097260842, "lambda": 172.43194099808605,
               "alpha1": 30.300640878392013, "k_c": 8.782572239801299,
               "h_c": 1025844831.2900159, "c_h": 5.900708509500854,
-              "lambda1": 12.721326955169692, "alpha": 0.78, "rho_cp": 1580.2,
-              "rho_lp": 1290.2}
+              "lambda1": 12.721326955169692}
     p, scene, res = _kfs_drained("hardening", values, 99.9, 0.7351, 0.2447)
     assert Status(int(res.status)) == Status.OK
     tight = models.simulate(p, scene, models.SolverConfig("rk4", substeps=5, newton_iters=12))
@@ -294,8 +295,7 @@ def test_a_drained_start_with_no_radial_rate_is_a_limit():
     values = {"B0": 7675653321.776189, "xi": 0.6505349485793539, "lambda": 225.16164840263923,
               "lambda1": 98.38658912771183, "alpha1": 7.005724358933259,
               "h_c": 4340593376.579458, "k_c": 4.913940381154454,
-              "kappa": 0.2221247276337556, "alpha": 0.78, "rho_cp": 1580.2,
-              "rho_lp": 1290.2}
+              "kappa": 0.2221247276337556}
     p, scene, res = _kfs_drained("lode", values, 100.133, 0.9753, 0.3)
     assert Status(int(res.status)) == Status.LIMIT and int(res.fail_index) == 0
     u = -float(initial_Delta(p, scene)) / 3.0 * jnp.ones(3)
