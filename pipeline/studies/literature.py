@@ -117,6 +117,9 @@ LONGER = {"kfs-undrained-both-lode_hardening": UNDRAINED_PASSING,
           "kfs-joint-both-hypoplastic": JOINT_PASSING,
           "kfs-joint-hypoplastic": JOINT_PASSING,
           "kfs-oedometer-hypoplastic": OEDOMETER_PASSING,
+          # failed at 300 + 300 (r-hat 1.025, ESS 134; 277 s of sampling): the
+          # settings that passed the set's GSH variants
+          "kfs-undrained-both-hypoplastic": UNDRAINED_PASSING,
           # both mechanisms: the settings that passed the oedometer and undrained-both sets
           "kfs-oedometer-lode_saturation_nD": OEDOMETER_PASSING,
           # passes at these settings (83 min alone on 2 cores; 12 divergent transitions in
