@@ -18,13 +18,19 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `rho_cp` (GSH) | `log(rho_cp - max rho0)`, above every test's initial density |
 | `rho_lp` (GSH) | `log(min rho0 - rho_lp)`, below every test's initial density |
 | a variant's own (`k_c`, `kappa`, ...) | the coordinate it registers (`log`; `logit` in (0, 1)) |
-| hypoplastic `e_d0`, `e_i0` with `e_c0` free | `logit(e_d0/e_c0)`, `log(e_i0/e_c0 - 1)` |
+| hypoplastic `e_d0` | `logit(e_d0/e_top)`, `e_top = min(e_c0, min_k e0_k exp((3 p0_k/h_s)^n))` |
+| hypoplastic `e_i0` with `e_c0` free | `log(e_i0/e_c0 - 1)` |
 | other hypoplastic ones (`phi_c`, `h_s`, `n`, ...) | `log x` |
 
 The packing densities are sampled relative to the job's tests (`ModelSpec.rho0_range`,
 fitted and held out): `rho_lp < rho0 < rho_cp` holds for every test by construction, so
 the constraint of den4 is not a wall in the posterior. The energy's other limits
 (`rho*_lp < rho < rho_cp` along a curve, convexity) stay failure statuses of the solve.
+Hypoplasticity's densest void ratio is sampled the same way (`ModelSpec.initial_states`,
+`(e0, p0)` of every test): below `e_top` (`hypoplastic.densest_admissible`) every test
+starts looser than Bauer's `e_d(p0)` and `e_d0 < e_c0` holds. As `logit(e_d0/e_c0)` it
+was a wall where the dense oedometer OE11 starts at `e_d(p0)`: 621 divergent transitions
+of 8000 on the KFS oedometer set, the posterior's upper tail of `e_d0` at the wall.
 
 `K` is the only combination of `B0` and `alpha` that element tests see: `w1` is
 homogeneous of degree `2 + n_D` in `u` (5/2 for the seed's `n_D = 1/2`), so scaling
@@ -102,6 +108,7 @@ import numpyro.distributions as dist
 from jax.typing import ArrayLike
 
 from .families import coordinates, is_hypoplastic, own_specs, registry
+from .hypoplastic import densest_admissible
 from .integrate import SolverConfig, default_solver, simulate
 from .params import Params
 from .scenes import Scene
@@ -128,9 +135,9 @@ PLASTIC = (Status.YIELD, Status.CONTROL, Status.LOOSE, Status.STIFF, Status.LIMI
 def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:
     """How the parameter `name` of `model` is sampled, given the other free names."""
     if is_hypoplastic(model):
-        if name in ("e_d0", "e_i0") and "e_c0" in free:
-            return "fraction:e_c0" if name == "e_d0" else "excess:e_c0"
-        return "log"
+        if name == "e_d0":
+            return "densest"
+        return "excess:e_c0" if name == "e_i0" and "e_c0" in free else "log"
     if name in coordinates(model):
         return coordinates(model)[name]
     if name == "alpha":
@@ -198,20 +205,36 @@ def packing_gap(name: str, value: float, rho0_range: tuple[float, float] | None)
     return float(gap)
 
 
+def densest_top(e_c0: ArrayLike, h_s: ArrayLike, n: ArrayLike,
+                initial_states: Sequence[tuple[float, float]] | None) -> jax.Array:
+    """`e_top`, the bound of hypoplasticity's `e_d0` coordinate: Bauer's order below
+    `e_c0` and every test looser than `e_d(p0)` (`hypoplastic.densest_admissible`)."""
+    if not initial_states:
+        raise ValueError("'e_d0' is sampled below the tests' densest admissible value: "
+                         "initial_states is needed")
+    return jnp.minimum(e_c0, densest_admissible(h_s, n, initial_states))
+
+
 def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
-                  model: str = "seed", rho0_range: tuple[float, float] | None = None) -> float:
+                  model: str = "seed", rho0_range: tuple[float, float] | None = None,
+                  initial_states: Sequence[tuple[float, float]] | None = None) -> float:
     """Canonical value -> sampling coordinate (for prior locations and initial points);
     `ValueError` naming the parameter where the value lies outside the coordinate's range."""
     c = coordinate(name, free, model)
+    if c == "densest":
+        top = float(densest_top(values["e_c0"], values["h_s"], values["n"], initial_states))
+        if not 0 < value < top:
+            raise ValueError(
+                f"{name} = {value:g} must lie in (0, {top:.4f}): below e_c0 = "
+                f"{values['e_c0']:g} and below e0 exp((3 p0/h_s)^n) of every test, so that "
+                "each starts looser than Bauer's densest e_d(p0)")
+        return float(np.log(value / (top - value)))
     if c in ("log", "K", "compression", "compression_ratio") and not value > 0:
         raise ValueError(f"{name} = {value:g} must be > 0 (it is sampled as log {name})")
     if c in ("logit", "logit1m") and not 0 < value < 1:
         raise ValueError(f"{name} = {value:g} must lie in (0, 1)")
     if c in PACKING.values():
         return float(np.log(packing_gap(name, value, rho0_range)))
-    if c.startswith("fraction:"):
-        x = value / values[c.split(":")[1]]
-        return float(np.log(x / (1 - x)))
     if c.startswith("excess:"):
         return float(np.log(value / values[c.split(":")[1]] - 1))
     if c == "margin":
@@ -268,6 +291,8 @@ class ModelSpec:
     sigma_rel: float = 0.05  # half-normal scale of a relative stress noise
     solver: tuple[tuple[str, object], ...] = ()  # overrides of each scene's default solver
     rho0_range: tuple[float, float] | None = None  # lowest, highest initial density [kg/m^3]
+    # `(e0, p0 [Pa])` of every test, held out too: hypoplasticity's `e_d0` lies below them
+    initial_states: tuple[tuple[float, float], ...] | None = None
     model: str = "seed"  # a GSH variant or "hypoplastic" (models.families)
 
     def __post_init__(self) -> None:
@@ -281,6 +306,9 @@ class ModelSpec:
         if packing and self.rho0_range is None:
             raise ValueError(f"free '{packing[0]}' needs rho0_range (the tests' initial "
                              "densities)")
+        if any(coordinate(n, self.free, self.model) == "densest" for n in self.free) \
+                and not self.initial_states:
+            raise ValueError("free 'e_d0' needs initial_states (the tests' e0 and p0)")
         if self.yield_edge not in YIELD_EDGES:
             raise ValueError(f"yield_edge must be one of {', '.join(YIELD_EDGES)}, got "
                              f"{self.yield_edge!r}")
@@ -309,19 +337,22 @@ def solver_for(spec: ModelSpec, scene: Scene) -> SolverConfig:
 def default_priors(free: Sequence[str], values: dict[str, float],
                    scales: dict[str, float] | None = None,
                    model: str = "seed",
-                   rho0_range: tuple[float, float] | None = None) -> dict[str, Prior]:
+                   rho0_range: tuple[float, float] | None = None,
+                   initial_states: Sequence[tuple[float, float]] | None = None
+                   ) -> dict[str, Prior]:
     """Priors centred at `values` (canonical names) with scale 1 unless given."""
     scales = scales or {}
     specs = registry(model)
-    return {n: Prior(to_coordinate(n, values[n], free, values, model, rho0_range),
+    return {n: Prior(to_coordinate(n, values[n], free, values, model, rho0_range,
+                                   initial_states),
                      float(scales.get(n, specs[n].prior_scale))) for n in free}
 
 
 def reads(c: str) -> tuple[str, ...]:
     """The parameters a coordinate `c` is relative to (to be resolved before it)."""
-    if c.startswith(("ratio:", "fraction:", "excess:")):
+    if c.startswith(("ratio:", "excess:")):
         return (c.split(":")[1],)
-    return {"K": ("alpha", "n_D"), "compression": ("kappa",),
+    return {"K": ("alpha", "n_D"), "densest": ("e_c0", "h_s", "n"), "compression": ("kappa",),
             "compression_ratio": ("lambda", "kappa"), "margin": _MARGIN_OF}.get(c, ())
 
 
@@ -334,7 +365,9 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
         return 1 + max(map(level, read)) if read else 0
 
     def current(n: str) -> jax.Array:  # resolved already, or fixed
-        return out[n] if n in out else base.value(n)
+        if n in out:
+            return out[n]
+        return base.value(n) if isinstance(base, Params) else getattr(base, n)
 
     for name in sorted(spec.free, key=level):
         c = coordinate(name, spec.free, spec.model)
@@ -343,8 +376,10 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
             out[name] = spec.rho0_range[1] + jnp.exp(x)
         elif c == PACKING["rho_lp"]:
             out[name] = spec.rho0_range[0] - jnp.exp(x)
-        elif c.startswith("fraction:"):
-            out[name] = out[c.split(":")[1]] * jax.nn.sigmoid(x)
+        elif c == "densest":
+            top = densest_top(current("e_c0"), current("h_s"), current("n"),
+                              spec.initial_states)
+            out[name] = top * jax.nn.sigmoid(x)
         elif c.startswith("excess:"):
             out[name] = out[c.split(":")[1]] * (1.0 + jnp.exp(x))
         elif c == "margin":

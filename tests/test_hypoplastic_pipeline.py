@@ -78,6 +78,89 @@ def test_job_init_and_parse_a_hypoplastic_job(tmp_path):
     assert float(v2["e_d0"]) < float(v2["e_c0"]) < float(v2["e_i0"])
 
 
+def _bauer_e_d(e_d0, h_s, n, p0):
+    """Bauer's densest void ratio at `p0` [Pa], written out here (not `H`'s)."""
+    return e_d0 * math.exp(-((3.0 * p0 / h_s) ** n))
+
+
+def test_e_d0_is_sampled_below_every_tests_densest_state(tmp_path):
+    """Any point of the coordinates puts every test, held out too, looser than Bauer's
+    `e_d(p0)` and `e_d0 < e_c0`; the bound is the true one (draws come within 1e-3 of
+    it), and the coordinate is invertible."""
+    from models.likelihood import constrain, to_coordinate
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.job import load_job
+    from pipeline.calibration.jobinit import init_job
+
+    job = load_job(init_job(_table(tmp_path, ROWS), "hypoplastic", tmp_path / "h.toml",
+                            e_min=0.70, e_max=1.10))
+    prob = build_problem(job)
+    spec, states = prob.spec, [(t.e0, t.p0_kpa * 1e3) for t in (*job.tests, *job.holdout)]
+    assert len(spec.initial_states) == 3  # the held-out dense test bounds it too
+    rng = np.random.default_rng(3)
+    closest = 0.0
+    for _ in range(200):
+        z = {n: spec.priors[n].loc + 3.0 * spec.priors[n].scale * rng.standard_normal()
+             for n in spec.free}
+        v = {k: float(x) for k, x in constrain(spec, z, prob.base).items()}
+        top = min(v["e_c0"], *(e0 * math.exp((3.0 * p0 / v["h_s"]) ** v["n"])
+                               for e0, p0 in states))
+        for e0, p0 in states:
+            assert _bauer_e_d(v["e_d0"], v["h_s"], v["n"], p0) < e0
+        assert v["e_d0"] < v["e_c0"]
+        closest = max(closest, v["e_d0"] / top)
+        back = to_coordinate("e_d0", v["e_d0"], spec.free, v, "hypoplastic", None,
+                             spec.initial_states)
+        assert back == pytest.approx(float(z["e_d0"]), abs=1e-6)
+    assert closest > 0.999
+
+
+def test_a_prior_centre_of_e_d0_above_a_tests_densest_state_names_the_test(tmp_path):
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.job import load_job
+    from pipeline.calibration.jobinit import init_job
+
+    # the held-out dense test (e0 0.6985 at 100 kPa) admits e_d0 < 0.6985 exp((3p0/h_s)^n)
+    # = 0.754 at the prior centres h_s = 4 GPa, n = 0.27
+    bound = 0.6985 * math.exp((3 * 100.4e3 / 4e9) ** 0.27)
+    assert 0.75 < bound < 0.76
+    job = load_job(init_job(_table(tmp_path, ROWS), "hypoplastic", tmp_path / "h.toml",
+                            e_min=0.70, e_max=1.10))
+    job.priors["e_d0"]["loc"] = 0.76  # as a user's edit of the file would set it
+    with pytest.raises(UserError, match=r"e_d0 = 0.76 must lie in \(0, 0.75.*test 'dense'"):
+        build_problem(job)
+
+
+def test_the_e_d0_bound_is_where_the_dense_oedometer_test_starts_at_e_d(tmp_path):
+    """The KFS dense oedometer test OE11 starts `densest` just above the coordinate's
+    bound and solves just below it: the bound is the solver's wall (a -inf potential
+    and 621 divergent transitions when `e_d0` was sampled as `logit(e_d0/e_c0)`)."""
+    from models.integrate import default_solver
+    from models.likelihood import densest_top
+    from models.status import Status
+    from pipeline.calibration.infer import build_problem, scene_of_test
+    from pipeline.calibration.job import load_job
+
+    from .test_schema_jobinit import KFS
+
+    (tmp_path / "job.toml").write_text(
+        '[job]\nmodel = "hypoplastic"\npoints = 11\n'
+        f'[[tests]]\nname = "OE11"\nfile = "{KFS / "OE11.csv"}"\nkind = "oedometric"\n'
+        'p0_kpa = 5.413\ne0 = 0.73478\n'
+        '[params]\nfree = ["phi_c", "h_s", "n", "e_d0", "e_c0", "e_i0", "alpha", "beta"]\n')
+    job = load_job(tmp_path / "job.toml")
+    prob = build_problem(job)
+    hp = H.make_hypo_params({"h_s": 2.5e9, "n": 0.22, "alpha": 1.7, "beta": 1.35,
+                             "e_c0": 1.18, "e_i0": 1.26})
+    top = float(densest_top(hp.e_c0, hp.h_s, hp.n, prob.spec.initial_states))
+    assert top == pytest.approx(0.73478 * math.exp((3 * 5413 / 2.5e9) ** 0.22), rel=1e-12)
+    scene = scene_of_test(job, job.tests[0], prob.base, prob.spec)[0]
+    below = models.simulate(hp._replace(e_d0=top * (1 - 1e-6)), scene, default_solver(scene))
+    above = models.simulate(hp._replace(e_d0=top * (1 + 1e-6)), scene, default_solver(scene))
+    assert int(below.status) == Status.OK
+    assert int(above.status) == Status.DENSEST and int(above.fail_index) == 0
+
+
 def test_a_hypoplastic_job_refuses_gsh_parameters(tmp_path):
     doc = {"job": {"model": "hypoplastic"},
            "tests": [{"file": "x.csv", "kind": "drained_triaxial", "p0_kpa": 100, "e0": 0.8}],

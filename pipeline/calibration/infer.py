@@ -83,25 +83,35 @@ def build_problem(job: Job) -> Problem:
     # every test, held out too: the packing densities must admit each initial state
     rho0 = {t.name: t.rho_s / (1.0 + t.e0) for t in (*job.tests, *job.holdout)}
     rho0_range = (min(rho0.values()), max(rho0.values()))
+    # hypoplasticity's e_d0 below each test's e0 exp((3 p0/h_s)^n): `e0` at `p0`
+    initial_states = tuple((t.e0, t.p0_kpa * 1e3) for t in (*job.tests, *job.holdout))
     priors = {}
     for n in job.free:
         try:
             priors[n] = Prior(to_coordinate(n, values[n], job.free, values, job.model,
-                                            rho0_range),
+                                            rho0_range, initial_states),
                               float(job.priors.get(n, {}).get("scale", 1.0)))
         except ValueError as exc:
-            if n not in ("rho_cp", "rho_lp"):
+            if n not in ("rho_cp", "rho_lp", "e_d0"):
                 raise UserError(f"{job.path}: prior centre of {exc} with model "
                                 f"'{job.model}'") from None
-            # the packing density that admits no test: name the test that bounds it
-            which = (max if n == "rho_cp" else min)(rho0, key=rho0.get)
+            # the limit that admits no test: name the test that bounds it
+            if n == "e_d0":  # e_d0 < e_c0 was checked by make_params: a test bounds it
+                from models.hypoplastic import densest_admissible
+
+                top = {t.name: float(densest_admissible(values["h_s"], values["n"], [s]))
+                       for t, s in zip((*job.tests, *job.holdout), initial_states, strict=True)}
+                which = min(top, key=top.get)
+            else:
+                which = (max if n == "rho_cp" else min)(rho0, key=rho0.get)
             e0 = next(t.e0 for t in (*job.tests, *job.holdout) if t.name == which)
             raise UserError(f"{job.path}: prior centre {exc} (test '{which}', e0 = {e0:g})"
                             ) from None
     spec = ModelSpec(free=tuple(job.free), priors=priors, noise=job.noise,
                      noise_scale=job.noise_scale, yield_edge=job.yield_edge,
                      yield_hold_from=job.yield_hold_from, model=job.model,
-                     solver=tuple(sorted(job.solver.items())), rho0_range=rho0_range)
+                     solver=tuple(sorted(job.solver.items())), rho0_range=rho0_range,
+                     initial_states=initial_states)
     scenes, data, curves = [], [], []
     for t in job.tests:
         scene, df, r = scene_of_test(job, t, base, spec)

@@ -136,7 +136,9 @@ def sampled_as(name: str, coordinate: str) -> str:
     ref = coordinate.partition(":")[2]
     return {"log": f"log {name}", "logit": f"logit {name}", "logit1m": "logit(1-alpha)",
             "identity": name, "K": "log K, K = B0 (1-alpha)^(2+n_D)",
-            f"ratio:{ref}": f"log({name}/{ref})", f"fraction:{ref}": f"logit({name}/{ref})",
+            f"ratio:{ref}": f"log({name}/{ref})",
+            "densest": f"logit({name}/e_top), e_top = min(e_c0, min over the tests of "
+                       "e0 exp((3 p0/h_s)^n))",
             f"excess:{ref}": f"log({name}/{ref} - 1)",
             "margin": "log m, m = sqrt(xi/n_D)/x_c - 1 (convexity edge over steady shear)",
             "compression": "log(lambda (1-kappa)) (the shear relaxation of compression)",
