@@ -30,7 +30,7 @@ Hypoplasticity's densest void ratio is sampled the same way (`ModelSpec.initial_
 `(e0, p0)` of every test): below `e_top` (`hypoplastic.densest_admissible`) every test
 starts looser than Bauer's `e_d(p0)` and `e_d0 < e_c0` holds. As `logit(e_d0/e_c0)` it
 was a wall where the dense oedometer OE11 starts at `e_d(p0)`: 621 divergent transitions
-of 8000 on the KFS oedometer set, the posterior's upper tail of `e_d0` at the wall.
+of 6000 on the KFS oedometer set, the posterior's upper tail of `e_d0` at the wall.
 
 `K` is the only combination of `B0` and `alpha` that element tests see: `w1` is
 homogeneous of degree `2 + n_D` in `u` (5/2 for the seed's `n_D = 1/2`), so scaling
