@@ -116,7 +116,10 @@ LONGER = {"kfs-undrained-both-lode_hardening": UNDRAINED_PASSING,
           # drained hypoplastic passed at 600 + 1500, 0.95 in 6 min
           "kfs-joint-both-hypoplastic": JOINT_PASSING,
           "kfs-joint-hypoplastic": JOINT_PASSING,
-          "kfs-oedometer-hypoplastic": OEDOMETER_PASSING,
+          # with e_d0 sampled below every test's densest state (not logit(e_d0/e_c0),
+          # which gave 621 divergent transitions), 1 divergent at 0.99 (r-hat 1.0011,
+          # ESS 2466) that no replay repeated: a smaller step
+          "kfs-oedometer-hypoplastic": {**OEDOMETER_PASSING, "target_accept": 0.995},
           # failed at 300 + 300 (r-hat 1.025, ESS 134; 277 s of sampling): the
           # settings that passed the set's GSH variants
           "kfs-undrained-both-hypoplastic": UNDRAINED_PASSING,
