@@ -16,18 +16,22 @@
 # Writes reports/fundao/ (first run) and reports/fundao/hardening/ (next step): the runs'
 # tables, job files and logs. The third step follows the first run's line on its
 # divergences (all on TX-19, the loose test at 50 kPa, along the B0-n_D ridge): the first
-# run's job with the loose TX-18 (100 kPa) fitted too, reports/fundao/four_tests/.
+# run's job with the loose TX-18 (100 kPa) fitted too, reports/fundao/four_tests/. The
+# fourth is the baseline on the first run's table: `gsh job init --model hypoplastic` with
+# the same index void ratios as prior centres, every default as shipped,
+# reports/fundao/hypoplastic/.
 #   bash scripts/fundao.sh PATH/TO/test_results.csv          all three steps
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --first  the first step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --next   the second step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --third  the third step only
+#   bash scripts/fundao.sh PATH/TO/test_results.csv --baseline  the hypoplastic baseline only
 set -euo pipefail
 if [[ $# -lt 1 || ! -f "$1" ]]; then
     echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [--first|--next|--third] (file not found: ${1:-none})" >&2
     exit 2
 fi
 step="${2:-all}"
-case "$step" in all | --first | --next | --third) ;; *) echo "fundao.sh: unknown option $step (--first, --next, --third)" >&2; exit 2 ;; esac
+case "$step" in all | --first | --next | --third | --baseline) ;; *) echo "fundao.sh: unknown option $step (--first, --next, --third, --baseline)" >&2; exit 2 ;; esac
 SRC="$(cd "$(dirname "$1")" && pwd)/$(basename "$1")"
 cd "$(dirname "$0")/.."
 ROOT="$PWD"
@@ -59,4 +63,8 @@ fi
 if [[ "$step" == all || "$step" == --third ]]; then
     .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab" --also-fit TX-18
     run hardening_nD reports/fundao/four_tests fundao-hardening_nD-four
+fi
+if [[ "$step" == all || "$step" == --baseline ]]; then
+    .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab"
+    run hypoplastic reports/fundao/hypoplastic fundao-hypoplastic
 fi
