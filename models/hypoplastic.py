@@ -98,17 +98,14 @@ def limit_void_ratios(p_mean: ArrayLike, hp: HypoParams) -> tuple[Array, Array, 
     return hp.e_i0 * f, hp.e_c0 * f, hp.e_d0 * f
 
 
-def initial_bounds(h_s: ArrayLike, n: ArrayLike, states: ArrayLike) -> tuple[Array, Array]:
-    """`(largest e_d0, smallest e_i0)` that Bauer's law (hyp) admits for every initial
-    state `(e0, p0 [Pa])` (rows of `states`): `e_d(p0) < e0 < e_i(p0)` is
-    `e_d0 < e0 exp((3 p0/h_s)^n) < e_i0`, so the min and the max of that product over the
-    states. Above the first a test starts denser than the densest state of its pressure,
-    where `f_d` is undefined (`Status.DENSEST`); below the second looser than the loosest,
-    outside the model's range (`check_initial_state` refuses both)."""
+def densest_admissible(h_s: ArrayLike, n: ArrayLike, states: ArrayLike) -> Array:
+    """The largest `e_d0` that Bauer's law (hyp) admits for every initial state:
+    `min_k e0_k exp((3 p0_k / h_s)^n)` over the rows `(e0, p0 [Pa])` of `states`, since
+    `e_d(p0) < e0` is `e_d0 < e0 exp((3 p0/h_s)^n)`. Above it a test starts denser than
+    the densest state of its pressure, where `f_d` is undefined (`Status.DENSEST`)."""
     states = jnp.asarray(states, jnp.float64)
     e0, p0 = states[:, 0], states[:, 1]
-    x = e0 * jnp.exp((3.0 * p0 / h_s) ** n)
-    return jnp.min(x), jnp.max(x)
+    return jnp.min(e0 * jnp.exp((3.0 * p0 / h_s) ** n))
 
 
 def a_coefficient(hp: HypoParams) -> Array:

@@ -18,23 +18,19 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `rho_cp` (GSH) | `log(rho_cp - max rho0)`, above every test's initial density |
 | `rho_lp` (GSH) | `log(min rho0 - rho_lp)`, below every test's initial density |
 | a variant's own (`k_c`, `kappa`, ...) | the coordinate it registers (`log`; `logit` in (0, 1)) |
-| hypoplastic `e_d0` | `logit(e_d0/e_top)`, `e_top = min(e_c0, min_k b_k)` (below) |
-| hypoplastic `e_i0` | `log(e_i0/e_bottom - 1)`, `e_bottom = max(e_c0, max_k b_k)` (below) |
+| hypoplastic `e_d0` | `logit(e_d0/e_top)`, `e_top = min(e_c0, min_k e0_k exp((3 p0_k/h_s)^n))` |
+| hypoplastic `e_i0` with `e_c0` free | `log(e_i0/e_c0 - 1)` |
 | other hypoplastic ones (`phi_c`, `h_s`, `n`, ...) | `log x` |
 
 The packing densities are sampled relative to the job's tests (`ModelSpec.rho0_range`,
 fitted and held out): `rho_lp < rho0 < rho_cp` holds for every test by construction, so
 the constraint of den4 is not a wall in the posterior. The energy's other limits
 (`rho*_lp < rho < rho_cp` along a curve, convexity) stay failure statuses of the solve.
-Hypoplasticity's limit void ratios are sampled the same way (`ModelSpec.initial_states`,
-`(e0, p0)` of every test, `b = e0 exp((3 p0/h_s)^n)`, `hypoplastic.initial_bounds`): below
-`e_top` every test starts looser than Bauer's `e_d(p0)`, above `e_bottom` denser than
-`e_i(p0)`, and the order `e_d0 < e_c0 < e_i0` holds. As `logit(e_d0/e_c0)` the densest
-state was a wall where the dense oedometer OE11 starts at `e_d(p0)`: 621 divergent
-transitions of 6000 on the KFS oedometer set, the posterior's upper tail of `e_d0` at the
-wall. As `log(e_i0/e_c0 - 1)` the loosest state was no wall but no bound either: on the
-Fundao tailings the failed run's median `e_i0` was 0.73, below the loose TX-19's `e0`
-0.882, a state the model excludes.
+Hypoplasticity's densest void ratio is sampled the same way (`ModelSpec.initial_states`,
+`(e0, p0)` of every test): below `e_top` (`hypoplastic.densest_admissible`) every test
+starts looser than Bauer's `e_d(p0)` and `e_d0 < e_c0` holds. As `logit(e_d0/e_c0)` it
+was a wall where the dense oedometer OE11 starts at `e_d(p0)`: 621 divergent transitions
+of 6000 on the KFS oedometer set, the posterior's upper tail of `e_d0` at the wall.
 
 `K` is the only combination of `B0` and `alpha` that element tests see: `w1` is
 homogeneous of degree `2 + n_D` in `u` (5/2 for the seed's `n_D = 1/2`), so scaling
@@ -112,7 +108,7 @@ import numpyro.distributions as dist
 from jax.typing import ArrayLike
 
 from .families import coordinates, is_hypoplastic, own_specs, registry
-from .hypoplastic import initial_bounds
+from .hypoplastic import densest_admissible
 from .integrate import SolverConfig, default_solver, simulate
 from .params import Params
 from .scenes import Scene
@@ -139,7 +135,9 @@ PLASTIC = (Status.YIELD, Status.CONTROL, Status.LOOSE, Status.STIFF, Status.LIMI
 def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:
     """How the parameter `name` of `model` is sampled, given the other free names."""
     if is_hypoplastic(model):
-        return {"e_d0": "densest", "e_i0": "loosest"}.get(name, "log")
+        if name == "e_d0":
+            return "densest"
+        return "excess:e_c0" if name == "e_i0" and "e_c0" in free else "log"
     if name in coordinates(model):
         return coordinates(model)[name]
     if name == "alpha":
@@ -207,17 +205,14 @@ def packing_gap(name: str, value: float, rho0_range: tuple[float, float] | None)
     return float(gap)
 
 
-def limit_bounds(e_c0: ArrayLike, h_s: ArrayLike, n: ArrayLike,
-                 initial_states: Sequence[tuple[float, float]] | None
-                 ) -> tuple[jax.Array, jax.Array]:
-    """`(e_top, e_bottom)`, the bounds of hypoplasticity's `e_d0` and `e_i0` coordinates:
-    Bauer's order about `e_c0`, and every test inside `(e_d(p0), e_i(p0))`
-    (`hypoplastic.initial_bounds`)."""
+def densest_top(e_c0: ArrayLike, h_s: ArrayLike, n: ArrayLike,
+                initial_states: Sequence[tuple[float, float]] | None) -> jax.Array:
+    """`e_top`, the bound of hypoplasticity's `e_d0` coordinate: Bauer's order below
+    `e_c0` and every test looser than `e_d(p0)` (`hypoplastic.densest_admissible`)."""
     if not initial_states:
-        raise ValueError("'e_d0' and 'e_i0' are sampled about the tests' initial states: "
+        raise ValueError("'e_d0' is sampled below the tests' densest admissible value: "
                          "initial_states is needed")
-    top, bottom = initial_bounds(h_s, n, initial_states)
-    return jnp.minimum(e_c0, top), jnp.maximum(e_c0, bottom)
+    return jnp.minimum(e_c0, densest_admissible(h_s, n, initial_states))
 
 
 def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
@@ -226,27 +221,22 @@ def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
     """Canonical value -> sampling coordinate (for prior locations and initial points);
     `ValueError` naming the parameter where the value lies outside the coordinate's range."""
     c = coordinate(name, free, model)
-    if c in ("densest", "loosest"):
-        top, bottom = (float(x) for x in limit_bounds(values["e_c0"], values["h_s"],
-                                                      values["n"], initial_states))
-        if c == "densest" and not 0 < value < top:
+    if c == "densest":
+        top = float(densest_top(values["e_c0"], values["h_s"], values["n"], initial_states))
+        if not 0 < value < top:
             raise ValueError(
                 f"{name} = {value:g} must lie in (0, {top:.4f}): below e_c0 = "
                 f"{values['e_c0']:g} and below e0 exp((3 p0/h_s)^n) of every test, so that "
                 "each starts looser than Bauer's densest e_d(p0)")
-        if c == "loosest" and not value > bottom:
-            raise ValueError(
-                f"{name} = {value:g} must lie above {bottom:.4f}: above e_c0 = "
-                f"{values['e_c0']:g} and above e0 exp((3 p0/h_s)^n) of every test, so that "
-                "each starts denser than Bauer's loosest e_i(p0)")
-        return float(np.log(value / (top - value)) if c == "densest"
-                     else np.log(value / bottom - 1.0))
+        return float(np.log(value / (top - value)))
     if c in ("log", "K", "compression", "compression_ratio") and not value > 0:
         raise ValueError(f"{name} = {value:g} must be > 0 (it is sampled as log {name})")
     if c in ("logit", "logit1m") and not 0 < value < 1:
         raise ValueError(f"{name} = {value:g} must lie in (0, 1)")
     if c in PACKING.values():
         return float(np.log(packing_gap(name, value, rho0_range)))
+    if c.startswith("excess:"):
+        return float(np.log(value / values[c.split(":")[1]] - 1))
     if c == "margin":
         got = margin_inputs(values.__getitem__, values.__contains__)
         m = critical_margin(value, *got)
@@ -316,10 +306,9 @@ class ModelSpec:
         if packing and self.rho0_range is None:
             raise ValueError(f"free '{packing[0]}' needs rho0_range (the tests' initial "
                              "densities)")
-        limits = [n for n in self.free
-                  if coordinate(n, self.free, self.model) in ("densest", "loosest")]
-        if limits and not self.initial_states:
-            raise ValueError(f"free '{limits[0]}' needs initial_states (the tests' e0 and p0)")
+        if any(coordinate(n, self.free, self.model) == "densest" for n in self.free) \
+                and not self.initial_states:
+            raise ValueError("free 'e_d0' needs initial_states (the tests' e0 and p0)")
         if self.yield_edge not in YIELD_EDGES:
             raise ValueError(f"yield_edge must be one of {', '.join(YIELD_EDGES)}, got "
                              f"{self.yield_edge!r}")
@@ -361,10 +350,9 @@ def default_priors(free: Sequence[str], values: dict[str, float],
 
 def reads(c: str) -> tuple[str, ...]:
     """The parameters a coordinate `c` is relative to (to be resolved before it)."""
-    if c.startswith("ratio:"):
+    if c.startswith(("ratio:", "excess:")):
         return (c.split(":")[1],)
-    bauer = ("e_c0", "h_s", "n")
-    return {"K": ("alpha", "n_D"), "densest": bauer, "loosest": bauer, "compression": ("kappa",),
+    return {"K": ("alpha", "n_D"), "densest": ("e_c0", "h_s", "n"), "compression": ("kappa",),
             "compression_ratio": ("lambda", "kappa"), "margin": _MARGIN_OF}.get(c, ())
 
 
@@ -388,11 +376,12 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
             out[name] = spec.rho0_range[1] + jnp.exp(x)
         elif c == PACKING["rho_lp"]:
             out[name] = spec.rho0_range[0] - jnp.exp(x)
-        elif c in ("densest", "loosest"):
-            top, bottom = limit_bounds(current("e_c0"), current("h_s"), current("n"),
-                                       spec.initial_states)
-            out[name] = (top * jax.nn.sigmoid(x) if c == "densest"
-                         else bottom * (1.0 + jnp.exp(x)))
+        elif c == "densest":
+            top = densest_top(current("e_c0"), current("h_s"), current("n"),
+                              spec.initial_states)
+            out[name] = top * jax.nn.sigmoid(x)
+        elif c.startswith("excess:"):
+            out[name] = out[c.split(":")[1]] * (1.0 + jnp.exp(x))
         elif c == "margin":
             got = margin_inputs(current, lambda n: n in out or n in base.extra)
             out[name] = xi_of_margin(jnp.exp(x), *got)

@@ -265,8 +265,7 @@ def _parameter_rows(model: str = "seed", own: dict | None = None) -> list[str]:
     names = {"log": "log x", "logit1m": "logit(1 - alpha)", "identity": "x",
              "logit": "logit x", "above:rho0": "log(x - max rho0)",
              "below:rho0": "log(min rho0 - x)",
-             "margin": "log(sqrt(xi/n_D)/x_c - 1)", "densest": "logit(x/e_top)",
-             "loosest": "log(x/e_bottom - 1)"}
+             "margin": "log(sqrt(xi/n_D)/x_c - 1)", "densest": "logit(x/e_top)"}
     rows = []
     specs = registry(model) if own is None else own
     for n, s in specs.items():
@@ -336,11 +335,9 @@ def render_markdown() -> str:
     lines += ["", "### Hypoplasticity (`model = \"hypoplastic\"`)", "",
               "Von Wolffersdorff's parameters (`models/hypoplastic.py`); its `alpha` and `n` "
               "are not GSH's. `e_d0` is sampled as `logit(e_d0/e_top)`, `e_top = min(e_c0, "
-              "min over the tests of e0 exp((3 p0/h_s)^n))`, and `e_i0` as "
-              "`log(e_i0/e_bottom - 1)`, `e_bottom = max(e_c0, max over the tests of e0 "
-              "exp((3 p0/h_s)^n))`: every test, held out too, starts between Bauer's "
-              "densest `e_d(p0)` and loosest `e_i(p0)`, and the order `e_d0 < e_c0 < e_i0` "
-              "holds.",
+              "min over the tests of e0 exp((3 p0/h_s)^n))`, so every test, held out too, "
+              "starts looser than Bauer's densest `e_d(p0)`; with `e_c0` free, `e_i0` is "
+              "sampled as `log(e_i0/e_c0 - 1)`. Bauer's order `e_d0 < e_c0 < e_i0` holds.",
               "", "| name | unit | default | sampling coordinate | meaning |",
               "|---|---|---|---|---|"]
     lines += _parameter_rows("hypoplastic")

@@ -83,10 +83,10 @@ def _bauer_e_d(e_d0, h_s, n, p0):
     return e_d0 * math.exp(-((3.0 * p0 / h_s) ** n))
 
 
-def test_e_d0_and_e_i0_are_sampled_about_every_tests_initial_state(tmp_path):
-    """Any point of the coordinates puts every test, held out too, between Bauer's
-    `e_d(p0)` and `e_i(p0)` and keeps `e_d0 < e_c0 < e_i0`; the bounds are the true ones
-    (draws come within 1e-3 and 1e-2 of them), and the coordinates are invertible."""
+def test_e_d0_is_sampled_below_every_tests_densest_state(tmp_path):
+    """Any point of the coordinates puts every test, held out too, looser than Bauer's
+    `e_d(p0)` and `e_d0 < e_c0`; the bound is the true one (draws come within 1e-3 of
+    it), and the coordinate is invertible."""
     from models.likelihood import constrain, to_coordinate
     from pipeline.calibration.infer import build_problem
     from pipeline.calibration.job import load_job
@@ -98,28 +98,24 @@ def test_e_d0_and_e_i0_are_sampled_about_every_tests_initial_state(tmp_path):
     spec, states = prob.spec, [(t.e0, t.p0_kpa * 1e3) for t in (*job.tests, *job.holdout)]
     assert len(spec.initial_states) == 3  # the held-out dense test bounds it too
     rng = np.random.default_rng(3)
-    closest, loosest = 0.0, math.inf
+    closest = 0.0
     for _ in range(200):
         z = {n: spec.priors[n].loc + 3.0 * spec.priors[n].scale * rng.standard_normal()
              for n in spec.free}
         v = {k: float(x) for k, x in constrain(spec, z, prob.base).items()}
         top = min(v["e_c0"], *(e0 * math.exp((3.0 * p0 / v["h_s"]) ** v["n"])
                                for e0, p0 in states))
-        bottom = max(v["e_c0"], *(e0 * math.exp((3.0 * p0 / v["h_s"]) ** v["n"])
-                                  for e0, p0 in states))
         for e0, p0 in states:
             assert _bauer_e_d(v["e_d0"], v["h_s"], v["n"], p0) < e0
-            assert _bauer_e_d(v["e_i0"], v["h_s"], v["n"], p0) > e0  # the same law
-        assert v["e_d0"] < v["e_c0"] < v["e_i0"]
-        closest, loosest = max(closest, v["e_d0"] / top), min(loosest, v["e_i0"] / bottom)
-        for n in ("e_d0", "e_i0"):
-            back = to_coordinate(n, v[n], spec.free, v, "hypoplastic", None,
-                                 spec.initial_states)
-            assert back == pytest.approx(float(z[n]), abs=1e-6)
-    assert closest > 0.999 and loosest < 1.01
+        assert v["e_d0"] < v["e_c0"]
+        closest = max(closest, v["e_d0"] / top)
+        back = to_coordinate("e_d0", v["e_d0"], spec.free, v, "hypoplastic", None,
+                             spec.initial_states)
+        assert back == pytest.approx(float(z["e_d0"]), abs=1e-6)
+    assert closest > 0.999
 
 
-def test_a_prior_centre_outside_a_tests_limit_states_names_the_test(tmp_path):
+def test_a_prior_centre_of_e_d0_above_a_tests_densest_state_names_the_test(tmp_path):
     from pipeline.calibration.infer import build_problem
     from pipeline.calibration.job import load_job
     from pipeline.calibration.jobinit import init_job
@@ -133,11 +129,6 @@ def test_a_prior_centre_outside_a_tests_limit_states_names_the_test(tmp_path):
     job.priors["e_d0"]["loc"] = 0.76  # as a user's edit of the file would set it
     with pytest.raises(UserError, match=r"e_d0 = 0.76 must lie in \(0, 0.75.*test 'dense'"):
         build_problem(job)
-    # the loose test (e0 0.9753 at 100 kPa) needs e_i0 > 0.9753 exp((3p0/h_s)^n) = 1.053
-    job.priors["e_d0"]["loc"], job.priors["e_c0"]["loc"] = 0.70, 1.0
-    job.priors["e_i0"]["loc"] = 1.04
-    with pytest.raises(UserError, match=r"e_i0 = 1.04 must lie above 1.05.*test 'loose'"):
-        build_problem(job)
 
 
 def test_the_e_d0_bound_is_where_the_dense_oedometer_test_starts_at_e_d(tmp_path):
@@ -145,7 +136,7 @@ def test_the_e_d0_bound_is_where_the_dense_oedometer_test_starts_at_e_d(tmp_path
     bound and solves just below it: the bound is the solver's wall (a -inf potential
     and 621 divergent transitions when `e_d0` was sampled as `logit(e_d0/e_c0)`)."""
     from models.integrate import default_solver
-    from models.likelihood import limit_bounds
+    from models.likelihood import densest_top
     from models.status import Status
     from pipeline.calibration.infer import build_problem, scene_of_test
     from pipeline.calibration.job import load_job
@@ -161,7 +152,7 @@ def test_the_e_d0_bound_is_where_the_dense_oedometer_test_starts_at_e_d(tmp_path
     prob = build_problem(job)
     hp = H.make_hypo_params({"h_s": 2.5e9, "n": 0.22, "alpha": 1.7, "beta": 1.35,
                              "e_c0": 1.18, "e_i0": 1.26})
-    top = float(limit_bounds(hp.e_c0, hp.h_s, hp.n, prob.spec.initial_states)[0])
+    top = float(densest_top(hp.e_c0, hp.h_s, hp.n, prob.spec.initial_states))
     assert top == pytest.approx(0.73478 * math.exp((3 * 5413 / 2.5e9) ** 0.22), rel=1e-12)
     scene = scene_of_test(job, job.tests[0], prob.base, prob.spec)[0]
     below = models.simulate(hp._replace(e_d0=top * (1 - 1e-6)), scene, default_solver(scene))

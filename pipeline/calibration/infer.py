@@ -83,7 +83,7 @@ def build_problem(job: Job) -> Problem:
     # every test, held out too: the packing densities must admit each initial state
     rho0 = {t.name: t.rho_s / (1.0 + t.e0) for t in (*job.tests, *job.holdout)}
     rho0_range = (min(rho0.values()), max(rho0.values()))
-    # hypoplasticity's e_d0 below, e_i0 above each test's e0 exp((3 p0/h_s)^n)
+    # hypoplasticity's e_d0 below each test's e0 exp((3 p0/h_s)^n): `e0` at `p0`
     initial_states = tuple((t.e0, t.p0_kpa * 1e3) for t in (*job.tests, *job.holdout))
     priors = {}
     for n in job.free:
@@ -92,16 +92,16 @@ def build_problem(job: Job) -> Problem:
                                             rho0_range, initial_states),
                               float(job.priors.get(n, {}).get("scale", 1.0)))
         except ValueError as exc:
-            if n not in ("rho_cp", "rho_lp", "e_d0", "e_i0"):
+            if n not in ("rho_cp", "rho_lp", "e_d0"):
                 raise UserError(f"{job.path}: prior centre of {exc} with model "
                                 f"'{job.model}'") from None
             # the limit that admits no test: name the test that bounds it
-            if n in ("e_d0", "e_i0"):  # Bauer's order was checked by make_params: a test
-                from models.hypoplastic import initial_bounds
+            if n == "e_d0":  # e_d0 < e_c0 was checked by make_params: a test bounds it
+                from models.hypoplastic import densest_admissible
 
-                at = {t.name: float(initial_bounds(values["h_s"], values["n"], [s])[0])
-                      for t, s in zip((*job.tests, *job.holdout), initial_states, strict=True)}
-                which = (min if n == "e_d0" else max)(at, key=at.get)
+                top = {t.name: float(densest_admissible(values["h_s"], values["n"], [s]))
+                       for t, s in zip((*job.tests, *job.holdout), initial_states, strict=True)}
+                which = min(top, key=top.get)
             else:
                 which = (max if n == "rho_cp" else min)(rho0, key=rho0.get)
             e0 = next(t.e0 for t in (*job.tests, *job.holdout) if t.name == which)

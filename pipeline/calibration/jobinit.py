@@ -28,8 +28,7 @@ from pipeline.schema import JOB, TEST_TABLE, default
 # Hypoplasticity: all eight of its parameters are free; the index void ratios and the
 # critical friction angle are measured, so their priors are narrow (a few per cent) but
 # not fixed; h_s, n, alpha, beta have wide priors around middle values for quartz sands.
-# `e_d0` is sampled below the densest test's e0 exp((3 p0/h_s)^n), `e_i0` above the
-# loosest test's (models.likelihood): the first's
+# `e_d0` is sampled below the densest test's e0 exp((3 p0/h_s)^n) (models.likelihood): its
 # scale 0.6 gives the KFS jobs' priors the lower 3 % quantile (0.53-0.57) that
 # `logit(e_d0/e_c0)` at 0.3 gave, which had put 13-19 % of its mass above that bound.
 def _tables() -> tuple[dict, dict, dict]:

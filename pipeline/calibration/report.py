@@ -139,8 +139,7 @@ def sampled_as(name: str, coordinate: str) -> str:
             f"ratio:{ref}": f"log({name}/{ref})",
             "densest": f"logit({name}/e_top), e_top = min(e_c0, min over the tests of "
                        "e0 exp((3 p0/h_s)^n))",
-            "loosest": f"log({name}/e_bottom - 1), e_bottom = max(e_c0, max over the "
-                       "tests of e0 exp((3 p0/h_s)^n))",
+            f"excess:{ref}": f"log({name}/{ref} - 1)",
             "margin": "log m, m = sqrt(xi/n_D)/x_c - 1 (convexity edge over steady shear)",
             "compression": "log(lambda (1-kappa)) (the shear relaxation of compression)",
             "compression_ratio": "log(lambda1/(lambda (1-kappa))) (against compression's "
