@@ -19,19 +19,21 @@
 # run's job with the loose TX-18 (100 kPa) fitted too, reports/fundao/four_tests/. The
 # fourth is the baseline on the first run's table: `gsh job init --model hypoplastic` with
 # the same index void ratios as prior centres, every default as shipped,
-# reports/fundao/hypoplastic/.
+# reports/fundao/hypoplastic/; then the next step its report names (the chains' step sizes
+# 51x apart: a longer warmup), reports/fundao/hypoplastic_warmup/.
 #   bash scripts/fundao.sh PATH/TO/test_results.csv          all three steps
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --first  the first step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --next   the second step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --third  the third step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --baseline  the hypoplastic baseline only
+#   bash scripts/fundao.sh PATH/TO/test_results.csv --baseline-next  its next step only
 set -euo pipefail
 if [[ $# -lt 1 || ! -f "$1" ]]; then
     echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [--first|--next|--third] (file not found: ${1:-none})" >&2
     exit 2
 fi
 step="${2:-all}"
-case "$step" in all | --first | --next | --third | --baseline) ;; *) echo "fundao.sh: unknown option $step (--first, --next, --third, --baseline)" >&2; exit 2 ;; esac
+case "$step" in all | --first | --next | --third | --baseline | --baseline-next) ;; *) echo "fundao.sh: unknown option $step (--first, --next, --third, --baseline, --baseline-next)" >&2; exit 2 ;; esac
 SRC="$(cd "$(dirname "$1")" && pwd)/$(basename "$1")"
 cd "$(dirname "$0")/.."
 ROOT="$PWD"
@@ -67,4 +69,8 @@ fi
 if [[ "$step" == all || "$step" == --baseline ]]; then
     .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab"
     run hypoplastic reports/fundao/hypoplastic fundao-hypoplastic
+fi
+if [[ "$step" == all || "$step" == --baseline-next ]]; then
+    .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab"
+    run hypoplastic reports/fundao/hypoplastic_warmup fundao-hypoplastic-warmup --sampler warmup=1000
 fi
