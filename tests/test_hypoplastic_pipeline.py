@@ -281,3 +281,32 @@ def test_fig2_loop_shape_tells_the_patterns_apart():
     turns = {k: seed.loop_shape(pd.DataFrame({**base, "e_minus_e0": v}))["e_turns_per_cycle"]
              for k, v in shapes.items()}
     assert turns == {"sawtooth": 0, "coil": 2, "butterfly": 4}
+
+
+def test_the_report_counts_the_draws_that_start_a_test_outside_its_limit_states(tmp_path):
+    """`outside_limit_states` against Bauer's law written out here: two draws, one with
+    the loose test looser than `e_i(p0)`, one with the dense test denser than `e_d(p0)`."""
+    import xarray as xr
+
+    from pipeline.calibration.diagnostics import limit_state_warning
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.job import load_job
+    from pipeline.calibration.jobinit import init_job
+    from pipeline.calibration.report import outside_limit_states
+
+    job = load_job(init_job(_table(tmp_path, ROWS), "hypoplastic", tmp_path / "h.toml",
+                            e_min=0.70, e_max=1.10))
+    prob = build_problem(job)
+    draws = {"e_i0": [1.0, 1.1], "e_d0": [0.5, 0.76], "h_s": [4e9, 4e9], "n": [0.27, 0.27]}
+    post = xr.Dataset({k: (("chain", "draw"), [v]) for k, v in draws.items()})
+    got = outside_limit_states(prob, post)
+    for t in (*job.tests, *job.holdout):
+        f = [math.exp(-((3 * t.p0_kpa * 1e3 / 4e9) ** 0.27))] * 2
+        looser = np.mean([t.e0 >= e * g for e, g in zip(draws["e_i0"], f, strict=True)])
+        denser = np.mean([t.e0 <= e * g for e, g in zip(draws["e_d0"], f, strict=True)])
+        assert got[t.name] == {"looser_than_e_i": looser, "denser_than_e_d": denser}
+    assert got["loose"]["looser_than_e_i"] == 0.5 and got["dense"]["denser_than_e_d"] == 0.5
+    assert got["medium"] == {"looser_than_e_i": 0.0, "denser_than_e_d": 0.0}
+    line = limit_state_warning(got)
+    assert "50% of the draws test" in line and "(and 1 more test-side pairs)" in line
+    assert limit_state_warning({"medium": got["medium"]}) is None

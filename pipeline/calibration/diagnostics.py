@@ -61,6 +61,21 @@ def step_size_warning(step_sizes: list[float]) -> str | None:
             "posterior's scale; a longer [sampler] warmup")
 
 
+def limit_state_warning(shares: dict[str, dict[str, float]]) -> str | None:
+    """One line naming the test that most often starts outside hypoplasticity's limit
+    states in the draws (`report.outside_limit_states`), else None."""
+    worst = [(s, name, side) for name, by in shares.items() for side, s in by.items() if s > 0]
+    if not worst:
+        return None
+    s, name, side = max(worst)
+    state = "looser than Bauer's loosest e_i(p0)" if side == "looser_than_e_i" else \
+        "denser than Bauer's densest e_d(p0)"
+    more = f" (and {len(worst) - 1} more test-side pairs)" if len(worst) > 1 else ""
+    return (f"in {s:.0%} of the draws test {name} starts {state}{more}: a state the model "
+            "excludes, which the likelihood does not reject; e_i0 is not bounded by the "
+            "tests (docs/physics.md)")
+
+
 def slowest_text(rows: list[dict]) -> str:
     """`slowest`'s rows in one phrase: 'lambda1 (ESS 26, r-hat 1.083), B0 (ESS 31, ...)'."""
     return ", ".join(f"{r['parameter']} (ESS {r['ess_bulk']:.0f}, r-hat {r['r_hat']:.3f})"

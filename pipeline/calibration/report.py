@@ -14,7 +14,13 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import __version__
-from pipeline.calibration.diagnostics import slowest_text, step_size_warning, verdict, write_json
+from pipeline.calibration.diagnostics import (
+    limit_state_warning,
+    slowest_text,
+    step_size_warning,
+    verdict,
+    write_json,
+)
 from pipeline.io import atomic_write, shown_path
 
 
@@ -148,6 +154,32 @@ def sampled_as(name: str, coordinate: str) -> str:
             "below:rho0": f"log(min rho0 of the tests - {name})"}[coordinate]
 
 
+def outside_limit_states(prob, posterior) -> dict[str, dict[str, float]]:
+    """Per test (held out too), the share of hypoplastic draws in which it starts outside
+    Bauer's `(e_d(p0), e_i(p0))` (hyp): `{"looser_than_e_i": .., "denser_than_e_d": ..}`.
+    The `e_d0` coordinate excludes the second (`models.likelihood`); nothing bounds `e_i0`
+    by the tests, so a posterior can start a loose specimen looser than the loosest
+    state. `{}` for GSH."""
+    from models.families import is_hypoplastic
+    from models.hypoplastic import limit_void_ratios
+
+    if not is_hypoplastic(prob.spec.model):
+        return {}
+
+    def draws(n: str):
+        if n in prob.spec.free:
+            return np.asarray(posterior[n].values, float).ravel()
+        return np.asarray(getattr(prob.base, n), float)
+
+    hp = prob.base._replace(**{n: draws(n) for n in ("e_i0", "e_d0", "h_s", "n")})
+    out = {}
+    for t in (*prob.job.tests, *prob.job.holdout):
+        e_i, _, e_d = (np.asarray(x) for x in limit_void_ratios(t.p0_kpa * 1e3, hp))
+        out[t.name] = {"looser_than_e_i": float(np.mean(t.e0 >= e_i)),
+                       "denser_than_e_d": float(np.mean(t.e0 <= e_d))}
+    return out
+
+
 def summarize(prob, dt, sampling_s: float) -> tuple:
     import arviz as az
 
@@ -177,6 +209,10 @@ def summarize(prob, dt, sampling_s: float) -> tuple:
         steps = np.asarray(dt.sample_stats["step_size"].values, float).mean(axis=1).tolist()
         diag["step_size_per_chain"] = steps
         warnings += [w for w in [step_size_warning(steps)] if w]
+    limits = outside_limit_states(prob, dt.posterior)
+    if limits:
+        diag["outside_limit_states"] = limits
+        warnings += [w for w in [limit_state_warning(limits)] if w]
     if warnings:
         diag["warnings"] = warnings
     diag["sampling_seconds"] = sampling_s
