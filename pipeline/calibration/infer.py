@@ -83,8 +83,11 @@ def build_problem(job: Job) -> Problem:
     # every test, held out too: the packing densities must admit each initial state
     rho0 = {t.name: t.rho_s / (1.0 + t.e0) for t in (*job.tests, *job.holdout)}
     rho0_range = (min(rho0.values()), max(rho0.values()))
-    # hypoplasticity's e_d0 below each test's e0 exp((3 p0/h_s)^n): `e0` at `p0`
-    initial_states = tuple((t.e0, t.p0_kpa * 1e3) for t in (*job.tests, *job.holdout))
+    # hypoplasticity's e_d0 below each test's e0 exp((3 p0/h_s)^n): `e0` at `p0`. Only
+    # there: the spec keys the compiled potential (`_shared_potential`), and GSH jobs that
+    # differ in their tests' data alone share one program
+    initial_states = (tuple((t.e0, t.p0_kpa * 1e3) for t in (*job.tests, *job.holdout))
+                      if families.is_hypoplastic(job.model) else None)
     priors = {}
     for n in job.free:
         try:
