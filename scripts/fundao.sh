@@ -71,6 +71,6 @@ if [[ "$step" == all || "$step" == --baseline ]]; then
     run hypoplastic reports/fundao/hypoplastic fundao-hypoplastic
 fi
 if [[ "$step" == all || "$step" == --baseline-next ]]; then
-    .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab"
+    # the table as written at the start, or reset by --baseline before it
     run hypoplastic reports/fundao/hypoplastic_warmup fundao-hypoplastic-warmup --sampler warmup=1000
 fi
