@@ -29,7 +29,7 @@
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --baseline-next  its next step only
 set -euo pipefail
 if [[ $# -lt 1 || ! -f "$1" ]]; then
-    echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [--first|--next|--third] (file not found: ${1:-none})" >&2
+    echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [--first|--next|--third|--baseline|--baseline-next] (file not found: ${1:-none})" >&2
     exit 2
 fi
 step="${2:-all}"
