@@ -443,3 +443,30 @@ def test_bench_infer_writes_what_it_prints(tmp_path, capsys):
     assert "tiny: 2 x 100 + 100" in df.loc["wall", "note"] and set(df.commit) != {""}
     assert df.loc["cache_entries_at_start", "value"] >= 0
     assert f"{int(df.loc['stored_programs_at_start', 'value'])} traced programs" in printed
+
+
+def test_a_checkpoint_is_keyed_by_the_code(tmp_path, monkeypatch):
+    """An edit of a source file changes the fingerprint (not a file beside the sources),
+    and the job's checkpoint key follows the fingerprint of `models/` and `pipeline/`."""
+    import pipeline.calibration.infer as infer
+    from pipeline.calibration.job import load_job
+
+    src = tmp_path / "src"
+    (src / "sub").mkdir(parents=True)
+    (src / "sub" / "a.py").write_text("x = 1\n")
+    first = infer.source_fingerprint(src)
+    (src / "notes.txt").write_text("not code")
+    assert infer.source_fingerprint(src) == first
+    (src / "sub" / "a.py").write_text("x = 2\n")
+    second = infer.source_fingerprint(src)
+    assert second != first
+    (src / "sub" / "a.py").rename(src / "a.py")  # the same bytes elsewhere: other code
+    assert infer.source_fingerprint(src) not in (first, second)
+
+    shutil.copy(BUNDLED / "drained_200kpa.csv", tmp_path)
+    (tmp_path / "job.toml").write_text(JOB.format(out=tmp_path / "out"))
+    job = load_job(tmp_path / "job.toml")
+    key = infer._job_hash(job)
+    assert infer._job_hash(job) == key
+    monkeypatch.setattr(infer, "_code_fingerprint", lambda: "another version")
+    assert infer._job_hash(job) != key

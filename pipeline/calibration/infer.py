@@ -682,13 +682,33 @@ def _progress_line(phase: str, done: int, total: int, state, d, seconds: float) 
             f"per transition, {int(d.diverging.sum())} divergent")
 
 
+def source_fingerprint(*roots: Path) -> str:
+    """A hash of the Python sources under `roots` (their paths and bytes): a checkpoint
+    made by other code describes another posterior, whatever its job file says."""
+    h = hashlib.sha256()
+    for root in roots:
+        for f in sorted(Path(root).rglob("*.py")):
+            h.update(f.relative_to(root).as_posix().encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+@lru_cache(maxsize=1)
+def _code_fingerprint() -> str:
+    import models
+    import pipeline
+
+    return source_fingerprint(*(Path(m.__file__).parent for m in (models, pipeline)))
+
+
 def _job_hash(job: Job) -> str:
-    """The job file, its data and the settings changed in memory (`--quick`, benchmarks):
-    a checkpoint of another setting is not resumed, nor one whose latent coordinates a
-    newer version samples differently."""
+    """The job file, its data, the settings changed in memory (`--quick`, benchmarks) and
+    the code (`models/`, `pipeline/`): a checkpoint of another setting or version is not
+    resumed."""
     from models.likelihood import coordinate
 
     h = hashlib.sha256(job.source.encode())
+    h.update(_code_fingerprint().encode())
     h.update(repr((sorted(job.sampler.items()), sorted(job.solver.items()))).encode())
     h.update(repr([coordinate(n, job.free, job.model) for n in job.free]).encode())
     for t in job.tests:  # held-out tests do not change the posterior
@@ -714,6 +734,9 @@ def run_job(job: Job, progress: bool = True) -> Path:
         ckpt = pickle.loads(ckpt_path.read_bytes())
         if ckpt.get("hash") != jhash or ckpt.get("version") != CHECKPOINT_VERSION:
             ckpt = None
+            if progress:
+                print(f"[{job.name}] the checkpoint in {partial} is of another job file, "
+                      "data or code version: starting over", flush=True)
     t0 = time.perf_counter()
     key = jax.random.PRNGKey(job.seed)
     k_map, k_mcmc, k_pp = jax.random.split(key, 3)
