@@ -158,14 +158,19 @@ def cmd_job_init(args) -> int:
     for item in args.fix:
         n, _, v = item.partition("=")
         fix[n.strip()] = v.strip() or None
-    sampler = {}
-    for item in args.sampler:
-        k, eq, v = item.partition("=")
-        if not eq:
-            raise UserError(f"--sampler {item}: write KEY=VALUE, e.g. target_accept=0.95")
-        sampler[k.strip()] = v.strip()
+    def pairs(option: str, items: list[str], example: str) -> dict[str, str]:
+        out = {}
+        for item in items:
+            k, eq, v = item.partition("=")
+            if not eq:
+                raise UserError(f"{option} {item}: write KEY=VALUE, e.g. {example}")
+            out[k.strip()] = v.strip()
+        return out
+
     out = init_job(args.tests, args.model, args.out, name=args.name, e_min=args.e_min,
-                   e_max=args.e_max, force=args.force, fix=fix, sampler=sampler)
+                   e_max=args.e_max, force=args.force, fix=fix,
+                   sampler=pairs("--sampler", args.sampler, "target_accept=0.95"),
+                   prior=pairs("--prior", args.prior, "phi_c=31.5"))
     print(f"wrote {out}; check its priors and fixed values, then run: gsh infer {out}")
     return 0
 
@@ -244,9 +249,13 @@ def build_parser() -> argparse.ArgumentParser:
     jip.add_argument("--e-max", type=float, default=None,
                      help="the sand's maximum void ratio (sets rho_lp = rho_s/(1+e_max))")
     jip.add_argument("--fix", action="append", default=[], metavar="NAME[=VALUE]",
-                     help="take a free parameter out of the calibration, at VALUE (SI) or "
+                     help="take a free parameter out of the calibration, at VALUE (its unit) or "
                      "at its prior median; repeatable (what a report's 'not constrained by "
                      "the data' suggests)")
+    jip.add_argument("--prior", action="append", default=[], metavar="NAME=VALUE",
+                     help="move a free parameter's prior centre to VALUE, in its unit "
+                     "(docs/inputs.md; phi_c in degrees), e.g. another sand's measured "
+                     "phi_c=31.5; repeatable")
     jip.add_argument("--sampler", action="append", default=[], metavar="KEY=VALUE",
                      help="a [sampler] setting, e.g. samples=1500 or target_accept=0.95; "
                      "repeatable")

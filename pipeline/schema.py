@@ -353,8 +353,11 @@ def render_markdown() -> str:
         "`--e-min`, `--e-max` (the sand's index void ratios: GSH's `rho_cp = "
         "rho_s/(1+e_min)`, `rho_lp = rho_s/(1+e_max)`; hypoplasticity's prior centres of "
         "`e_d0`, `e_c0`, `e_i0`), `--fix NAME[=VALUE]` (a free parameter taken out of the "
-        "calibration, at VALUE in SI units or at its prior median; repeatable), `--sampler "
-        "KEY=VALUE` (a `[sampler]` key above; repeatable), `--name`, `--force`.",
+        "calibration, at VALUE in its unit (the tables above) or at its prior median; "
+        "repeatable), `--prior NAME=VALUE` (a free parameter's prior centre moved to VALUE, "
+        "in its unit, its width kept: e.g. another sand's measured `phi_c` in degrees; "
+        "repeatable), `--sampler KEY=VALUE` (a `[sampler]` key above; repeatable), "
+        "`--name`, `--force`.",
         "",
     ]
     return "\n".join(lines)

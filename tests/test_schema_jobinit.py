@@ -178,8 +178,31 @@ def test_job_init_fix_and_sampler(tmp_path):
     assert job.fixed["rho_cp"] == plain.fixed["rho_cp"]
 
 
+def test_job_init_prior_moves_a_centre_and_keeps_its_width(tmp_path):
+    """`--prior NAME=VALUE` moves the written prior's centre (its unit the registry's:
+    `phi_c` in degrees), keeps its width, and the other centres as without it."""
+    table = _table(tmp_path, ROWS)
+    plain = load_job(init_job(table, "hypoplastic", tmp_path / "a.toml", e_min=0.677,
+                              e_max=1.054))
+    out = tmp_path / "b.toml"
+    assert main(["job", "init", str(table), "--model", "hypoplastic", "--out", str(out),
+                 "--e-min", "0.677", "--e-max", "1.054", "--prior", "phi_c=31.5",
+                 "--prior", "n=0.3"]) == 0
+    job = load_job(out)
+    assert plain.priors["phi_c"]["loc"] == pytest.approx(33.1)
+    assert job.priors["phi_c"]["loc"] == 31.5 and job.priors["n"]["loc"] == 0.3
+    for name in job.free:
+        assert job.priors[name]["scale"] == plain.priors[name]["scale"], name
+        if name not in ("phi_c", "n"):
+            assert job.priors[name]["loc"] == plain.priors[name]["loc"], name
+
+
 @pytest.mark.parametrize("extra, message", [
     (["--fix", "phi_c"], "--fix phi_c: not a free parameter of hardening"),
+    (["--fix", "h_c", "--prior", "h_c=0.5"], "--prior h_c: not a free parameter of this job"),
+    (["--prior", "h_c=big"], "--prior h_c=big: the prior centre is not a number"),
+    (["--prior", "h_c"], "--prior h_c: write KEY=VALUE"),
+    (["--prior", "lambda=-3"], "the prior centres (--e-min/--e-max, --prior):"),
     (["--fix", "h_c=big"], "--fix h_c=big: the value is not a number"),
     (["--sampler", "samples"], "--sampler samples: write KEY=VALUE"),
     (["--sampler", "steps=3"], "--sampler steps: unknown key"),

@@ -234,7 +234,8 @@ def prior_median(model: str, name: str, prior_loc: dict[str, float]) -> float:
 def init_job(table: str | Path, model: str, out: str | Path, name: str | None = None,
              e_min: float | None = None, e_max: float | None = None,
              force: bool = False, fix: dict[str, str | float | None] | None = None,
-             sampler: dict[str, str | float] | None = None) -> Path:
+             sampler: dict[str, str | float] | None = None,
+             prior: dict[str, str | float] | None = None) -> Path:
     """Write a job for the tests of `table` to `out` and return its path.
 
     `e_min`, `e_max` (index void ratios of the sand) set `rho_cp = rho_s/(1+e_min)` and
@@ -242,7 +243,8 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
     whose `e0` lies outside them is refused with the remedy. `fix` takes free parameters
     out of the calibration, each at the value given or, for `None`, at its prior median
     (what a report's "not constrained by the data" suggests); `sampler` overrides
-    `[sampler]` keys.
+    `[sampler]` keys; `prior` moves free parameters' prior centres (in their registered
+    units, e.g. another sand's measured `phi_c` in degrees), their widths kept.
     """
     from models import families
     from models.scenes import check_initial_state, make_scene
@@ -277,6 +279,11 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
     if not free:
         raise UserError(f"--fix: every free parameter of {model} is fixed; nothing to "
                         "calibrate")
+    for n, v in (prior or {}).items():
+        if n not in free:
+            raise UserError(f"--prior {n}: not a free parameter of this job (free: "
+                            f"{', '.join(free)})")
+        prior_loc[n] = _number(f"--prior {n}={v}", v, "the prior centre is not a number")
     settings = dict(SAMPLER_WRITTEN)
     for k, v in (sampler or {}).items():
         key = next((s for s in JOB["sampler"] if s.name == k), None)
@@ -290,7 +297,7 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
     try:
         params = families.make(model, {**FIXED[model], **fixed, **prior_loc})
     except ValueError as exc:
-        raise UserError(f"--e-min/--e-max: {exc}") from None
+        raise UserError(f"the prior centres (--e-min/--e-max, --prior): {exc}") from None
     for r in rows:
         scene = make_scene(r["kind"], r["p0_kpa"], r["e0"],
                            rho_s=r.get("rho_s", default("tests", "rho_s")), model=model)
