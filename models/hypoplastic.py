@@ -98,14 +98,29 @@ def limit_void_ratios(p_mean: ArrayLike, hp: HypoParams) -> tuple[Array, Array, 
     return hp.e_i0 * f, hp.e_c0 * f, hp.e_d0 * f
 
 
-def densest_admissible(h_s: ArrayLike, n: ArrayLike, states: ArrayLike) -> Array:
-    """The largest `e_d0` that Bauer's law (hyp) admits for every initial state:
-    `min_k e0_k exp((3 p0_k / h_s)^n)` over the rows `(e0, p0 [Pa])` of `states`, since
-    `e_d(p0) < e0` is `e_d0 < e0 exp((3 p0/h_s)^n)`. Above it a test starts denser than
-    the densest state of its pressure, where `f_d` is undefined (`Status.DENSEST`)."""
+def initial_limits(h_s: ArrayLike, n: ArrayLike, states: ArrayLike) -> Array:
+    """Per initial state `(e0, p0 [Pa])` (rows of `states`), the void ratio at `p = 0`
+    whose Bauer line (hyp) passes through it: `e0 exp((3 p0/h_s)^n)`. Since every limit
+    void ratio follows `e_x(p) = e_x0 exp(-(3p/h_s)^n)`, a test starts looser than
+    `e_d(p0)` iff `e_d0` lies below its value, and denser than `e_i(p0)` iff `e_i0` lies
+    above it."""
     states = jnp.asarray(states, jnp.float64)
     e0, p0 = states[:, 0], states[:, 1]
-    return jnp.min(e0 * jnp.exp((3.0 * p0 / h_s) ** n))
+    return e0 * jnp.exp((3.0 * p0 / h_s) ** n)
+
+
+def densest_admissible(h_s: ArrayLike, n: ArrayLike, states: ArrayLike) -> Array:
+    """The largest `e_d0` that Bauer's law (hyp) admits for every initial state, the
+    smallest `initial_limits`. Above it a test starts denser than the densest state of
+    its pressure, where `f_d` is undefined (`Status.DENSEST`)."""
+    return jnp.min(initial_limits(h_s, n, states))
+
+
+def loosest_admissible(h_s: ArrayLike, n: ArrayLike, states: ArrayLike) -> Array:
+    """The smallest `e_i0` that Bauer's law (hyp) admits for every initial state, the
+    largest `initial_limits`. Below it a test starts looser than the loosest state of its
+    pressure, which the model excludes (its equations still compute there)."""
+    return jnp.max(initial_limits(h_s, n, states))
 
 
 def a_coefficient(hp: HypoParams) -> Array:

@@ -18,8 +18,8 @@ Free parameters are sampled in unconstrained, better identified coordinates
 | `rho_cp` (GSH) | `log(rho_cp - max rho0)`, above every test's initial density |
 | `rho_lp` (GSH) | `log(min rho0 - rho_lp)`, below every test's initial density |
 | a variant's own (`k_c`, `kappa`, ...) | the coordinate it registers (`log`; `logit` in (0, 1)) |
-| hypoplastic `e_d0` | `logit(e_d0/e_top)`, `e_top = min(e_c0, min_k e0_k exp((3 p0_k/h_s)^n))` |
-| hypoplastic `e_i0` with `e_c0` free | `log(e_i0/e_c0 - 1)` |
+| hypoplastic `e_d0` | `logit(e_d0/e_top)`, `e_top = min(e_c0, min_k b_k)` (below) |
+| hypoplastic `e_i0` | `log(e_i0/e_bottom - 1)`, `e_bottom = smax(e_c0, max_k b_k)` (below) |
 | other hypoplastic ones (`phi_c`, `h_s`, `n`, ...) | `log x` |
 
 The packing densities are sampled relative to the job's tests (`ModelSpec.rho0_range`,
@@ -31,6 +31,15 @@ Hypoplasticity's densest void ratio is sampled the same way (`ModelSpec.initial_
 starts looser than Bauer's `e_d(p0)` and `e_d0 < e_c0` holds. As `logit(e_d0/e_c0)` it
 was a wall where the dense oedometer OE11 starts at `e_d(p0)`: 621 divergent transitions
 of 6000 on the KFS oedometer set, the posterior's upper tail of `e_d0` at the wall.
+`b_k = e0_k exp((3 p0_k/h_s)^n)` is the void ratio at `p = 0` of the Bauer line through
+test k's initial state (`hypoplastic.initial_limits`).
+The loosest void ratio is sampled above `e_bottom` (`loosest_bottom`), so every test
+starts denser than Bauer's `e_i(p0)` and `e_c0 < e_i0`. As `log(e_i0/e_c0 - 1)` nothing
+kept the loose tests inside: 28 % of the KFS joint baseline's draws started TMD4 or TMD5
+looser than `e_i(p0)`, and every draw of the Fundao tailings baseline its four loosest
+tests. `e_bottom` is a smooth maximum (`LOOSEST_SMOOTHING`): the plain maximum kinks
+where `e_c0` and the loosest test's `b_k` cross, and on the KFS drained set they cross
+at the posterior's mode (1.145 against 1.146): NUTS stalled on the kink.
 
 `K` is the only combination of `B0` and `alpha` that element tests see: `w1` is
 homogeneous of degree `2 + n_D` in `u` (5/2 for the seed's `n_D = 1/2`), so scaling
@@ -108,7 +117,7 @@ import numpyro.distributions as dist
 from jax.typing import ArrayLike
 
 from .families import coordinates, is_hypoplastic, own_specs, registry
-from .hypoplastic import densest_admissible
+from .hypoplastic import densest_admissible, initial_limits
 from .integrate import SolverConfig, default_solver, simulate
 from .params import Params
 from .scenes import Scene
@@ -135,9 +144,7 @@ PLASTIC = (Status.YIELD, Status.CONTROL, Status.LOOSE, Status.STIFF, Status.LIMI
 def coordinate(name: str, free: Sequence[str], model: str = "seed") -> str:
     """How the parameter `name` of `model` is sampled, given the other free names."""
     if is_hypoplastic(model):
-        if name == "e_d0":
-            return "densest"
-        return "excess:e_c0" if name == "e_i0" and "e_c0" in free else "log"
+        return {"e_d0": "densest", "e_i0": "loosest"}.get(name, "log")
     if name in coordinates(model):
         return coordinates(model)[name]
     if name == "alpha":
@@ -215,6 +222,27 @@ def densest_top(e_c0: ArrayLike, h_s: ArrayLike, n: ArrayLike,
     return jnp.minimum(e_c0, densest_admissible(h_s, n, initial_states))
 
 
+# Width s of `loosest_bottom`'s smooth maximum, in log void ratio: it lies above the plain
+# maximum by s log 2 = 1.4 % where e_c0 and one test's bound cross, by at most
+# s log(1 + tests) if all were equal; a bound 10 % below the largest moves it by 1e-4.
+LOOSEST_SMOOTHING = 0.02
+
+
+def loosest_bottom(e_c0: ArrayLike, h_s: ArrayLike, n: ArrayLike,
+                   initial_states: Sequence[tuple[float, float]] | None) -> jax.Array:
+    """`e_bottom`, the bound of hypoplasticity's `e_i0` coordinate: a smooth maximum,
+    `s logsumexp(log x / s)`, of `e_c0` (Bauer's order) and every test's
+    `e0 exp((3 p0/h_s)^n)` (`hypoplastic.initial_limits`), so every test starts denser
+    than `e_i(p0)`. It is never below the plain maximum, so the bound holds exactly."""
+    if not initial_states:
+        raise ValueError("'e_i0' is sampled above the tests' loosest admissible value: "
+                         "initial_states is needed")
+    logs = jnp.concatenate([jnp.log(jnp.atleast_1d(e_c0)),
+                            jnp.log(initial_limits(h_s, n, initial_states))])
+    s = LOOSEST_SMOOTHING
+    return jnp.exp(s * jax.scipy.special.logsumexp(logs / s))
+
+
 def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
                   model: str = "seed", rho0_range: tuple[float, float] | None = None,
                   initial_states: Sequence[tuple[float, float]] | None = None) -> float:
@@ -229,14 +257,21 @@ def to_coordinate(name: str, value: float, free: Sequence[str], values: dict,
                 f"{values['e_c0']:g} and below e0 exp((3 p0/h_s)^n) of every test, so that "
                 "each starts looser than Bauer's densest e_d(p0)")
         return float(np.log(value / (top - value)))
+    if c == "loosest":
+        bottom = float(loosest_bottom(values["e_c0"], values["h_s"], values["n"],
+                                      initial_states))
+        if not value > bottom:
+            raise ValueError(
+                f"{name} = {value:g} must lie above {bottom:.4f}: above e_c0 = "
+                f"{values['e_c0']:g} and above e0 exp((3 p0/h_s)^n) of every test (a smooth "
+                "maximum), so that each starts denser than Bauer's loosest e_i(p0)")
+        return float(np.log(value / bottom - 1.0))
     if c in ("log", "K", "compression", "compression_ratio") and not value > 0:
         raise ValueError(f"{name} = {value:g} must be > 0 (it is sampled as log {name})")
     if c in ("logit", "logit1m") and not 0 < value < 1:
         raise ValueError(f"{name} = {value:g} must lie in (0, 1)")
     if c in PACKING.values():
         return float(np.log(packing_gap(name, value, rho0_range)))
-    if c.startswith("excess:"):
-        return float(np.log(value / values[c.split(":")[1]] - 1))
     if c == "margin":
         got = margin_inputs(values.__getitem__, values.__contains__)
         m = critical_margin(value, *got)
@@ -306,9 +341,10 @@ class ModelSpec:
         if packing and self.rho0_range is None:
             raise ValueError(f"free '{packing[0]}' needs rho0_range (the tests' initial "
                              "densities)")
-        if any(coordinate(n, self.free, self.model) == "densest" for n in self.free) \
-                and not self.initial_states:
-            raise ValueError("free 'e_d0' needs initial_states (the tests' e0 and p0)")
+        limits = [n for n in self.free
+                  if coordinate(n, self.free, self.model) in ("densest", "loosest")]
+        if limits and not self.initial_states:
+            raise ValueError(f"free '{limits[0]}' needs initial_states (the tests' e0 and p0)")
         if self.yield_edge not in YIELD_EDGES:
             raise ValueError(f"yield_edge must be one of {', '.join(YIELD_EDGES)}, got "
                              f"{self.yield_edge!r}")
@@ -350,9 +386,10 @@ def default_priors(free: Sequence[str], values: dict[str, float],
 
 def reads(c: str) -> tuple[str, ...]:
     """The parameters a coordinate `c` is relative to (to be resolved before it)."""
-    if c.startswith(("ratio:", "excess:")):
+    if c.startswith("ratio:"):
         return (c.split(":")[1],)
-    return {"K": ("alpha", "n_D"), "densest": ("e_c0", "h_s", "n"), "compression": ("kappa",),
+    bauer = ("e_c0", "h_s", "n")
+    return {"K": ("alpha", "n_D"), "densest": bauer, "loosest": bauer, "compression": ("kappa",),
             "compression_ratio": ("lambda", "kappa"), "margin": _MARGIN_OF}.get(c, ())
 
 
@@ -380,8 +417,10 @@ def constrain(spec: ModelSpec, z: dict[str, jax.Array], base: Params) -> dict[st
             top = densest_top(current("e_c0"), current("h_s"), current("n"),
                               spec.initial_states)
             out[name] = top * jax.nn.sigmoid(x)
-        elif c.startswith("excess:"):
-            out[name] = out[c.split(":")[1]] * (1.0 + jnp.exp(x))
+        elif c == "loosest":
+            bottom = loosest_bottom(current("e_c0"), current("h_s"), current("n"),
+                                    spec.initial_states)
+            out[name] = bottom * (1.0 + jnp.exp(x))
         elif c == "margin":
             got = margin_inputs(current, lambda n: n in out or n in base.extra)
             out[name] = xi_of_margin(jnp.exp(x), *got)

@@ -336,8 +336,10 @@ def render_markdown() -> str:
               "Von Wolffersdorff's parameters (`models/hypoplastic.py`); its `alpha` and `n` "
               "are not GSH's. `e_d0` is sampled as `logit(e_d0/e_top)`, `e_top = min(e_c0, "
               "min over the tests of e0 exp((3 p0/h_s)^n))`, so every test, held out too, "
-              "starts looser than Bauer's densest `e_d(p0)`; with `e_c0` free, `e_i0` is "
-              "sampled as `log(e_i0/e_c0 - 1)`. Bauer's order `e_d0 < e_c0 < e_i0` holds.",
+              "starts looser than Bauer's densest `e_d(p0)`; `e_i0` as `log(e_i0/e_bottom - 1)`, "
+              "`e_bottom` a smooth maximum of `e_c0` and the same tests' `e0 exp((3 p0/h_s)^n)`, "
+              "so every test starts denser than Bauer's loosest `e_i(p0)`. Bauer's order "
+              "`e_d0 < e_c0 < e_i0` holds.",
               "", "| name | unit | default | sampling coordinate | meaning |",
               "|---|---|---|---|---|"]
     lines += _parameter_rows("hypoplastic")

@@ -115,6 +115,82 @@ def test_e_d0_is_sampled_below_every_tests_densest_state(tmp_path):
     assert closest > 0.999
 
 
+def _bauer_e_i(e_i0, h_s, n, p0):
+    """Bauer's loosest void ratio at `p0` [Pa], written out here (not `H`'s)."""
+    return e_i0 * math.exp(-((3.0 * p0 / h_s) ** n))
+
+
+def test_e_i0_is_sampled_above_every_tests_loosest_state(tmp_path):
+    """Any point of the coordinates puts every test, held out too, denser than Bauer's
+    `e_i(p0)` and `e_c0 < e_i0`; the smooth bound lies above the plain maximum by no more
+    than `s log(1 + tests)`, draws come within 0.5 % of it, and the coordinate inverts."""
+    from models.likelihood import LOOSEST_SMOOTHING, constrain, loosest_bottom, to_coordinate
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.job import load_job
+    from pipeline.calibration.jobinit import init_job
+
+    job = load_job(init_job(_table(tmp_path, ROWS), "hypoplastic", tmp_path / "h.toml",
+                            e_min=0.70, e_max=1.10))
+    prob = build_problem(job)
+    spec, states = prob.spec, [(t.e0, t.p0_kpa * 1e3) for t in (*job.tests, *job.holdout)]
+    rng = np.random.default_rng(4)
+    closest, tests_looser_than_e_c0 = math.inf, 0
+    for _ in range(200):
+        z = {n: spec.priors[n].loc + 3.0 * spec.priors[n].scale * rng.standard_normal()
+             for n in spec.free}
+        v = {k: float(x) for k, x in constrain(spec, z, prob.base).items()}
+        plain = max(v["e_c0"], *(e0 * math.exp((3.0 * p0 / v["h_s"]) ** v["n"])
+                                 for e0, p0 in states))
+        tests_looser_than_e_c0 += plain > v["e_c0"]
+        for e0, p0 in states:
+            assert e0 < _bauer_e_i(v["e_i0"], v["h_s"], v["n"], p0)
+        assert v["e_c0"] < v["e_i0"]
+        bottom = float(loosest_bottom(v["e_c0"], v["h_s"], v["n"], spec.initial_states))
+        assert plain <= bottom <= plain * math.exp(LOOSEST_SMOOTHING * math.log(4))
+        closest = min(closest, v["e_i0"] / bottom)
+        back = to_coordinate("e_i0", v["e_i0"], spec.free, v, "hypoplastic", None,
+                             spec.initial_states)
+        assert back == pytest.approx(float(z["e_i0"]), abs=1e-6)
+    assert closest < 1.005
+    assert 0 < tests_looser_than_e_c0 < 200  # both sides of the maximum were drawn
+
+
+def test_the_e_i0_bound_is_smooth_where_e_c0_and_a_test_cross():
+    """With one test, `log e_bottom` is `s log(exp(x/s) + exp(y/s))` of `x = log e_c0`,
+    `y = log b`: its derivative in `x` is the logistic weight `1/(1 + exp((y - x)/s))`,
+    1/2 at the crossing, continuous, where the plain maximum jumps from 0 to 1."""
+    import jax
+    import jax.numpy as jnp
+
+    from models.likelihood import LOOSEST_SMOOTHING as s
+    from models.likelihood import loosest_bottom
+
+    h_s, n, state = 2.5e9, 0.3, ((1.0, 100e3),)
+    b = 1.0 * math.exp((3 * 100e3 / h_s) ** n)
+    slope = jax.grad(lambda x: jnp.log(loosest_bottom(jnp.exp(x), h_s, n, state)))
+    for d in (-3 * s, -0.1 * s, 0.0, 0.1 * s, 3 * s):
+        x = math.log(b) + d
+        want = 1.0 / (1.0 + math.exp(-d / s))
+        assert float(slope(x)) == pytest.approx(want, rel=1e-9)
+        bottom = float(loosest_bottom(math.exp(x), h_s, n, state))
+        assert bottom == pytest.approx(
+            math.exp(s * math.log(math.exp(x / s) + math.exp(math.log(b) / s))), rel=1e-12)
+
+
+def test_a_prior_centre_of_e_i0_below_a_tests_loosest_state_names_the_test(tmp_path):
+    from pipeline.calibration.infer import build_problem
+    from pipeline.calibration.job import load_job
+    from pipeline.calibration.jobinit import init_job
+
+    job = load_job(init_job(_table(tmp_path, ROWS), "hypoplastic", tmp_path / "h.toml",
+                            e_min=0.70, e_max=0.95))
+    # the loose test (e0 0.9753 at 100 kPa) needs e_i0 above 0.9753 exp((3p0/h_s)^n) = 1.052
+    # at the prior centres h_s = 4 GPa, n = 0.27; e_c0 = 0.95 lies below it
+    job.priors["e_i0"]["loc"] = 1.0
+    with pytest.raises(UserError, match=r"e_i0 = 1 must lie above 1.05.*test 'loose'"):
+        build_problem(job)
+
+
 def test_a_prior_centre_of_e_d0_above_a_tests_densest_state_names_the_test(tmp_path):
     from pipeline.calibration.infer import build_problem
     from pipeline.calibration.job import load_job

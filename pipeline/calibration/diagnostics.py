@@ -72,8 +72,8 @@ def limit_state_warning(shares: dict[str, dict[str, float]]) -> str | None:
         "denser than Bauer's densest e_d(p0)"
     more = f" (and {len(worst) - 1} more test-side pairs)" if len(worst) > 1 else ""
     return (f"in {s:.0%} of the draws test {name} starts {state}{more}: a state the model "
-            "excludes, which the likelihood does not reject; e_i0 is not bounded by the "
-            "tests (docs/physics.md)")
+            "excludes, which the likelihood does not reject (a limit void ratio fixed "
+            "outside its sampled bound; docs/physics.md)")
 
 
 def slowest_text(rows: list[dict]) -> str:

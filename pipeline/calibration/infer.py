@@ -95,16 +95,17 @@ def build_problem(job: Job) -> Problem:
                                             rho0_range, initial_states),
                               float(job.priors.get(n, {}).get("scale", 1.0)))
         except ValueError as exc:
-            if n not in ("rho_cp", "rho_lp", "e_d0"):
+            if n not in ("rho_cp", "rho_lp", "e_d0", "e_i0"):
                 raise UserError(f"{job.path}: prior centre of {exc} with model "
                                 f"'{job.model}'") from None
             # the limit that admits no test: name the test that bounds it
-            if n == "e_d0":  # e_d0 < e_c0 was checked by make_params: a test bounds it
-                from models.hypoplastic import densest_admissible
+            if n in ("e_d0", "e_i0"):  # the order about e_c0 was checked by make_params
+                from models.hypoplastic import initial_limits
 
-                top = {t.name: float(densest_admissible(values["h_s"], values["n"], [s]))
-                       for t, s in zip((*job.tests, *job.holdout), initial_states, strict=True)}
-                which = min(top, key=top.get)
+                b = dict(zip((t.name for t in (*job.tests, *job.holdout)),
+                             np.asarray(initial_limits(values["h_s"], values["n"],
+                                                       initial_states)), strict=True))
+                which = (min if n == "e_d0" else max)(b, key=b.get)
             else:
                 which = (max if n == "rho_cp" else min)(rho0, key=rho0.get)
             e0 = next(t.e0 for t in (*job.tests, *job.holdout) if t.name == which)

@@ -145,7 +145,8 @@ def sampled_as(name: str, coordinate: str) -> str:
             f"ratio:{ref}": f"log({name}/{ref})",
             "densest": f"logit({name}/e_top), e_top = min(e_c0, min over the tests of "
                        "e0 exp((3 p0/h_s)^n))",
-            f"excess:{ref}": f"log({name}/{ref} - 1)",
+            "loosest": f"log({name}/e_bottom - 1), e_bottom = a smooth maximum of e_c0 and "
+                       "the tests' e0 exp((3 p0/h_s)^n)",
             "margin": "log m, m = sqrt(xi/n_D)/x_c - 1 (convexity edge over steady shear)",
             "compression": "log(lambda (1-kappa)) (the shear relaxation of compression)",
             "compression_ratio": "log(lambda1/(lambda (1-kappa))) (against compression's "
@@ -157,9 +158,9 @@ def sampled_as(name: str, coordinate: str) -> str:
 def outside_limit_states(prob, posterior) -> dict[str, dict[str, float]]:
     """Per test (held out too), the share of hypoplastic draws in which it starts outside
     Bauer's `(e_d(p0), e_i(p0))` (hyp): `{"looser_than_e_i": .., "denser_than_e_d": ..}`.
-    The `e_d0` coordinate excludes the second (`models.likelihood`); nothing bounds `e_i0`
-    by the tests, so a posterior can start a loose specimen looser than the loosest
-    state. `{}` for GSH."""
+    The `e_d0` and `e_i0` coordinates exclude both (`models.likelihood`); a job whose
+    limit void ratios are fixed, or a posterior of an earlier version, can have either.
+    `{}` for GSH."""
     from models.families import is_hypoplastic
     from models.hypoplastic import limit_void_ratios
 
