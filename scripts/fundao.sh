@@ -23,21 +23,22 @@
 # 51x apart: a longer warmup), reports/fundao/hypoplastic_warmup/. The third step's next one:
 # its run failed on ESS (341 < 400) with 4 divergent transitions where TX-19's solve stops on
 # a stiff step, so the same job with twice the draws at a higher target acceptance,
-# reports/fundao/four_tests_longer/.
+# reports/fundao/four_tests_longer/ (0.95), reports/fundao/four_tests_strict/ (0.99).
 #   bash scripts/fundao.sh PATH/TO/test_results.csv          all three steps
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --first  the first step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --next   the second step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --third  the third step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --third-next  its next step only
+#   bash scripts/fundao.sh PATH/TO/test_results.csv --third-strict  the one after only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --baseline  the hypoplastic baseline only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --baseline-next  its next step only
 set -euo pipefail
 if [[ $# -lt 1 || ! -f "$1" ]]; then
-    echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [--first|--next|--third|--third-next|--baseline|--baseline-next] (file not found: ${1:-none})" >&2
+    echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [--first|--next|--third|--third-next|--third-strict|--baseline|--baseline-next] (file not found: ${1:-none})" >&2
     exit 2
 fi
 step="${2:-all}"
-case "$step" in all | --first | --next | --third | --third-next | --baseline | --baseline-next) ;; *) echo "fundao.sh: unknown option $step (--first, --next, --third, --third-next, --baseline, --baseline-next)" >&2; exit 2 ;; esac
+case "$step" in all | --first | --next | --third | --third-next | --third-strict | --baseline | --baseline-next) ;; *) echo "fundao.sh: unknown option $step (--first, --next, --third, --third-next, --third-strict, --baseline, --baseline-next)" >&2; exit 2 ;; esac
 SRC="$(cd "$(dirname "$1")" && pwd)/$(basename "$1")"
 cd "$(dirname "$0")/.."
 ROOT="$PWD"
@@ -74,6 +75,11 @@ if [[ "$step" == all || "$step" == --third-next ]]; then
     .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab" --also-fit TX-18
     run hardening_nD reports/fundao/four_tests_longer fundao-hardening_nD-four-longer \
         --sampler samples=1000 --sampler target_accept=0.95
+fi
+if [[ "$step" == all || "$step" == --third-strict ]]; then
+    .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab" --also-fit TX-18
+    run hardening_nD reports/fundao/four_tests_strict fundao-hardening_nD-four-strict \
+        --sampler samples=1000 --sampler target_accept=0.99
 fi
 if [[ "$step" == all || "$step" == --baseline ]]; then
     .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab"
