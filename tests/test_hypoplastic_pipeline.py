@@ -83,11 +83,11 @@ def _bauer_e_d(e_d0, h_s, n, p0):
     return e_d0 * math.exp(-((3.0 * p0 / h_s) ** n))
 
 
-def test_e_d0_is_sampled_below_every_tests_densest_state(tmp_path):
-    """Any point of the coordinates puts every test, held out too, looser than Bauer's
-    `e_d(p0)` and `e_d0 < e_c0`; the bound is the true one (draws come within 1e-3 of
-    it), and the coordinate is invertible."""
-    from models.likelihood import constrain, to_coordinate
+def _wide_draws(tmp_path, seed: int, count: int = 200):
+    """A hypoplastic job of the three KFS tests (one held out) and `count` points of its
+    sampling coordinates at three times the prior widths: yields `(spec, states, z, v)`,
+    `states` the tests' `(e0, p0 [Pa])`, `v` the canonical values of `z`."""
+    from models.likelihood import constrain
     from pipeline.calibration.infer import build_problem
     from pipeline.calibration.job import load_job
     from pipeline.calibration.jobinit import init_job
@@ -97,14 +97,27 @@ def test_e_d0_is_sampled_below_every_tests_densest_state(tmp_path):
     prob = build_problem(job)
     spec, states = prob.spec, [(t.e0, t.p0_kpa * 1e3) for t in (*job.tests, *job.holdout)]
     assert len(spec.initial_states) == 3  # the held-out dense test bounds it too
-    rng = np.random.default_rng(3)
-    closest = 0.0
-    for _ in range(200):
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
         z = {n: spec.priors[n].loc + 3.0 * spec.priors[n].scale * rng.standard_normal()
              for n in spec.free}
-        v = {k: float(x) for k, x in constrain(spec, z, prob.base).items()}
-        top = min(v["e_c0"], *(e0 * math.exp((3.0 * p0 / v["h_s"]) ** v["n"])
-                               for e0, p0 in states))
+        yield spec, states, z, {k: float(x) for k, x in constrain(spec, z, prob.base).items()}
+
+
+def _lines_through(states, v):
+    """Each test's `e0 exp((3 p0/h_s)^n)`, Bauer's law written out here."""
+    return [e0 * math.exp((3.0 * p0 / v["h_s"]) ** v["n"]) for e0, p0 in states]
+
+
+def test_e_d0_is_sampled_below_every_tests_densest_state(tmp_path):
+    """Any point of the coordinates puts every test, held out too, looser than Bauer's
+    `e_d(p0)` and `e_d0 < e_c0`; the bound is the true one (draws come within 1e-3 of
+    it), and the coordinate is invertible."""
+    from models.likelihood import to_coordinate
+
+    closest = 0.0
+    for spec, states, z, v in _wide_draws(tmp_path, 3):
+        top = min(v["e_c0"], *_lines_through(states, v))
         for e0, p0 in states:
             assert _bauer_e_d(v["e_d0"], v["h_s"], v["n"], p0) < e0
         assert v["e_d0"] < v["e_c0"]
@@ -124,23 +137,11 @@ def test_e_i0_is_sampled_above_every_tests_loosest_state(tmp_path):
     """Any point of the coordinates puts every test, held out too, denser than Bauer's
     `e_i(p0)` and `e_c0 < e_i0`; the smooth bound lies above the plain maximum by no more
     than `s log(1 + tests)`, draws come within 0.5 % of it, and the coordinate inverts."""
-    from models.likelihood import LOOSEST_SMOOTHING, constrain, loosest_bottom, to_coordinate
-    from pipeline.calibration.infer import build_problem
-    from pipeline.calibration.job import load_job
-    from pipeline.calibration.jobinit import init_job
+    from models.likelihood import LOOSEST_SMOOTHING, loosest_bottom, to_coordinate
 
-    job = load_job(init_job(_table(tmp_path, ROWS), "hypoplastic", tmp_path / "h.toml",
-                            e_min=0.70, e_max=1.10))
-    prob = build_problem(job)
-    spec, states = prob.spec, [(t.e0, t.p0_kpa * 1e3) for t in (*job.tests, *job.holdout)]
-    rng = np.random.default_rng(4)
     closest, tests_looser_than_e_c0 = math.inf, 0
-    for _ in range(200):
-        z = {n: spec.priors[n].loc + 3.0 * spec.priors[n].scale * rng.standard_normal()
-             for n in spec.free}
-        v = {k: float(x) for k, x in constrain(spec, z, prob.base).items()}
-        plain = max(v["e_c0"], *(e0 * math.exp((3.0 * p0 / v["h_s"]) ** v["n"])
-                                 for e0, p0 in states))
+    for spec, states, z, v in _wide_draws(tmp_path, 4):
+        plain = max(v["e_c0"], *_lines_through(states, v))
         tests_looser_than_e_c0 += plain > v["e_c0"]
         for e0, p0 in states:
             assert e0 < _bauer_e_i(v["e_i0"], v["h_s"], v["n"], p0)
