@@ -170,7 +170,8 @@ def cmd_job_init(args) -> int:
     out = init_job(args.tests, args.model, args.out, name=args.name, e_min=args.e_min,
                    e_max=args.e_max, force=args.force, fix=fix,
                    sampler=pairs("--sampler", args.sampler, "target_accept=0.95"),
-                   prior=pairs("--prior", args.prior, "phi_c=31.5"))
+                   prior=pairs("--prior", args.prior, "phi_c=31.5"),
+                   solver=pairs("--solver", args.solver, "substeps=6"))
     print(f"wrote {out}; check its priors and fixed values, then run: gsh infer {out}")
     return 0
 
@@ -259,6 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
     jip.add_argument("--sampler", action="append", default=[], metavar="KEY=VALUE",
                      help="a [sampler] setting, e.g. samples=1500 or target_accept=0.95; "
                      "repeatable")
+    jip.add_argument("--solver", action="append", default=[], metavar="KEY=VALUE",
+                     help="a [solver] setting, e.g. substeps=6 (smaller RK4 steps where a "
+                     "report names a 'stiff' step); repeatable")
     jip.add_argument("--force", action="store_true", help="overwrite an existing job file")
     jip.set_defaults(func=cmd_job_init)
 

@@ -359,7 +359,8 @@ def render_markdown() -> str:
         "repeatable), `--prior NAME=VALUE` (a free parameter's prior centre moved to VALUE, "
         "in its unit, its width kept: e.g. another sand's measured `phi_c` in degrees; "
         "repeatable), `--sampler KEY=VALUE` (a `[sampler]` key above; repeatable), "
-        "`--name`, `--force`.",
+        "`--solver KEY=VALUE` (a `[solver]` key above, e.g. `substeps=6` where a report "
+        "names a `stiff` step; repeatable), `--name`, `--force`.",
         "",
     ]
     return "\n".join(lines)

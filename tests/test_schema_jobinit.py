@@ -178,6 +178,28 @@ def test_job_init_fix_and_sampler(tmp_path):
     assert job.fixed["rho_cp"] == plain.fixed["rho_cp"]
 
 
+def test_job_init_solver_reaches_the_scenes(tmp_path):
+    """`--solver` writes a `[solver]` table that the job reads and every fitted scene's
+    solver follows (substeps 6 where the default for these curves is fewer)."""
+    from models.integrate import default_solver
+    from models.likelihood import solver_for
+    from pipeline.calibration.infer import build_problem
+
+    table = _table(tmp_path, ROWS)
+    plain = build_problem(load_job(init_job(table, "hardening", tmp_path / "a.toml")))
+    assert "[solver]" not in (tmp_path / "a.toml").read_text()
+    out = tmp_path / "b.toml"
+    assert main(["job", "init", str(table), "--model", "hardening", "--out", str(out),
+                 "--solver", "substeps=6"]) == 0
+    job = load_job(out)
+    assert job.solver == {"substeps": 6}
+    prob = build_problem(job)
+    for s0, s in zip(plain.scenes, prob.scenes, strict=True):
+        assert solver_for(plain.spec, s0) == default_solver(s0)
+        assert default_solver(s0).substeps < 6
+        assert solver_for(prob.spec, s).substeps == 6 and solver_for(prob.spec, s).name == "rk4"
+
+
 def test_job_init_prior_moves_a_centre_and_keeps_its_width(tmp_path):
     """`--prior NAME=VALUE` moves the written prior's centre (its unit the registry's:
     `phi_c` in degrees), keeps its width, and the other centres as without it."""
@@ -203,6 +225,9 @@ def test_job_init_prior_moves_a_centre_and_keeps_its_width(tmp_path):
     (["--prior", "h_c=big"], "--prior h_c=big: the prior centre is not a number"),
     (["--prior", "h_c"], "--prior h_c: write KEY=VALUE"),
     (["--prior", "lambda=-3"], "the prior centres (--e-min/--e-max, --prior):"),
+    (["--solver", "steps=3"], "--solver steps: unknown key"),
+    (["--solver", "substeps=1.5"], "--solver substeps=1.5: must be an integer"),
+    (["--solver", "name=euler"], "--solver name=euler: one of rk4"),
     (["--fix", "h_c=big"], "--fix h_c=big: the value is not a number"),
     (["--sampler", "samples"], "--sampler samples: write KEY=VALUE"),
     (["--sampler", "steps=3"], "--sampler steps: unknown key"),

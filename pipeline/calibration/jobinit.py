@@ -85,6 +85,7 @@ class JobTemplate:
     prior_loc: dict[str, float] = field(default_factory=dict)  # centres beside the defaults
     free: tuple[str, ...] | None = None  # None: the model's registered free parameters
     sampler: dict[str, int | float] = field(default_factory=lambda: dict(SAMPLER_WRITTEN))
+    solver: dict[str, str | int | float] = field(default_factory=dict)  # `[solver]`, if any
     header: str = ""
 
 
@@ -146,6 +147,9 @@ def job_text(tpl: JobTemplate, tests: list[dict]) -> str:
                   "# sd in the sampling coordinate (docs/inputs.md)"]
     lines += ["", "[sampler]  # pass needs max r-hat <= 1.01, bulk ESS >= 400, no divergences"]
     lines += [f"{k} = {_toml(v)}  # {_meaning('sampler', k)}" for k, v in tpl.sampler.items()]
+    if tpl.solver:
+        lines += ["", "[solver]  # overrides each scene's default solver settings"]
+        lines += [f"{k} = {_toml(v)}  # {_meaning('solver', k)}" for k, v in tpl.solver.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -222,6 +226,27 @@ def _number(label: str, v: str | float, message: str = "not a number") -> float:
         raise UserError(f"{label}: {message}") from None
 
 
+def _section_settings(section: str, given: dict[str, str | float]) -> dict:
+    """`--sampler` / `--solver` KEY=VALUE pairs checked against the schema's `[section]`
+    keys: their names, types (integer, number, string) and choices."""
+    out: dict[str, str | int | float] = {}
+    for k, v in given.items():
+        key = next((s for s in JOB[section] if s.name == k), None)
+        if key is None:
+            raise UserError(f"--{section} {k}: unknown key (known: "
+                            f"{', '.join(s.name for s in JOB[section])})")
+        if key.type == "string":
+            if key.choices and v not in key.choices:
+                raise UserError(f"--{section} {k}={v}: one of {', '.join(key.choices)}")
+            out[k] = str(v)
+            continue
+        x = _number(f"--{section} {k}={v}", v)
+        if key.type == "integer" and x != int(x):
+            raise UserError(f"--{section} {k}={v}: must be an integer")
+        out[k] = int(x) if key.type == "integer" else x
+    return out
+
+
 def prior_median(model: str, name: str, prior_loc: dict[str, float]) -> float:
     """The prior median a job of `model` gives the free parameter `name` (`prior_loc`:
     centres that differ from the model's registered ones)."""
@@ -235,7 +260,8 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
              e_min: float | None = None, e_max: float | None = None,
              force: bool = False, fix: dict[str, str | float | None] | None = None,
              sampler: dict[str, str | float] | None = None,
-             prior: dict[str, str | float] | None = None) -> Path:
+             prior: dict[str, str | float] | None = None,
+             solver: dict[str, str | float] | None = None) -> Path:
     """Write a job for the tests of `table` to `out` and return its path.
 
     `e_min`, `e_max` (index void ratios of the sand) set `rho_cp = rho_s/(1+e_min)` and
@@ -244,7 +270,8 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
     out of the calibration, each at the value given or, for `None`, at its prior median
     (what a report's "not constrained by the data" suggests); `sampler` overrides
     `[sampler]` keys; `prior` moves free parameters' prior centres (in their registered
-    units, e.g. another sand's measured `phi_c` in degrees), their widths kept.
+    units, e.g. another sand's measured `phi_c` in degrees), their widths kept; `solver`
+    writes a `[solver]` table (e.g. more RK4 substeps where a step is `stiff`).
     """
     from models import families
     from models.scenes import check_initial_state, make_scene
@@ -284,16 +311,7 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
             raise UserError(f"--prior {n}: not a free parameter of this job (free: "
                             f"{', '.join(free)})")
         prior_loc[n] = _number(f"--prior {n}={v}", v, "the prior centre is not a number")
-    settings = dict(SAMPLER_WRITTEN)
-    for k, v in (sampler or {}).items():
-        key = next((s for s in JOB["sampler"] if s.name == k), None)
-        if key is None:
-            raise UserError(f"--sampler {k}: unknown key (known: "
-                            f"{', '.join(s.name for s in JOB['sampler'])})")
-        x = _number(f"--sampler {k}={v}", v)
-        if key.type == "integer" and x != int(x):
-            raise UserError(f"--sampler {k}={v}: must be an integer")
-        settings[k] = int(x) if key.type == "integer" else x
+    settings = {**SAMPLER_WRITTEN, **_section_settings("sampler", sampler or {})}
     try:
         params = families.make(model, {**FIXED[model], **fixed, **prior_loc})
     except ValueError as exc:
@@ -315,6 +333,7 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
         tests.append(t)
     tpl = JobTemplate(name=name, model=model, output=f"runs/{name}", fixed=fixed,
                       prior_loc=prior_loc, free=tuple(free), sampler=settings,
+                      solver=_section_settings("solver", solver or {}),
                       header=f"written by gsh job init from {table.name}")
     text = job_text(tpl, tests)
     from pipeline.calibration.job import load_job
