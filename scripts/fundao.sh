@@ -25,7 +25,10 @@
 # a stiff step, so the same job with twice the draws at a higher target acceptance,
 # reports/fundao/four_tests_longer/ (0.95), reports/fundao/four_tests_strict/ (0.99); the
 # last one's 2 divergent transitions hold TX-19 from a `stiff` RK4 step at eps_a 0.010, so
-# the same at half the RK4 step (--solver substeps=6), reports/fundao/four_tests_fine/.
+# the same at half the RK4 step (--solver substeps=6), reports/fundao/four_tests_fine/; that
+# one's divergences hold TX-19 from a stiff step again (earlier, at eps_a 0.0086): the
+# approach of the yield edge, so the variant with its critical state inside the convex
+# region (hardening_nD_stable, as on the joint KFS set), reports/fundao/four_tests_stable/.
 #   bash scripts/fundao.sh PATH/TO/test_results.csv          all three steps
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --first  the first step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --next   the second step only
@@ -33,15 +36,16 @@
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --third-next  its next step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --third-strict  the one after only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --third-fine  and the one after that
+#   bash scripts/fundao.sh PATH/TO/test_results.csv --stable  and the last
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --baseline  the hypoplastic baseline only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --baseline-next  its next step only
 set -euo pipefail
 if [[ $# -lt 1 || ! -f "$1" ]]; then
-    echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [--first|--next|--third|--third-next|--third-strict|--third-fine|--baseline|--baseline-next] (file not found: ${1:-none})" >&2
+    echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [--first|--next|--third|--third-next|--third-strict|--third-fine|--stable|--baseline|--baseline-next] (file not found: ${1:-none})" >&2
     exit 2
 fi
 step="${2:-all}"
-case "$step" in all | --first | --next | --third | --third-next | --third-strict | --third-fine | --baseline | --baseline-next) ;; *) echo "fundao.sh: unknown option $step (--first, --next, --third, --third-next, --third-strict, --third-fine, --baseline, --baseline-next)" >&2; exit 2 ;; esac
+case "$step" in all | --first | --next | --third | --third-next | --third-strict | --third-fine | --stable | --baseline | --baseline-next) ;; *) echo "fundao.sh: unknown option $step (--first, --next, --third, --third-next, --third-strict, --third-fine, --stable, --baseline, --baseline-next)" >&2; exit 2 ;; esac
 SRC="$(cd "$(dirname "$1")" && pwd)/$(basename "$1")"
 cd "$(dirname "$0")/.."
 ROOT="$PWD"
@@ -88,6 +92,11 @@ if [[ "$step" == all || "$step" == --third-fine ]]; then
     .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab" --also-fit TX-18
     run hardening_nD reports/fundao/four_tests_fine fundao-hardening_nD-four-fine \
         --sampler samples=1000 --sampler target_accept=0.99 --solver substeps=6
+fi
+if [[ "$step" == all || "$step" == --stable ]]; then
+    .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab" --also-fit TX-18
+    run hardening_nD_stable reports/fundao/four_tests_stable fundao-hardening_nD_stable-four \
+        --sampler samples=1000 --sampler target_accept=0.99
 fi
 if [[ "$step" == all || "$step" == --baseline ]]; then
     .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab"
