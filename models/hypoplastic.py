@@ -115,14 +115,6 @@ def densest_admissible(h_s: ArrayLike, n: ArrayLike, states: ArrayLike) -> Array
     its pressure, where `f_d` is undefined (`Status.DENSEST`)."""
     return jnp.min(initial_limits(h_s, n, states))
 
-
-def loosest_admissible(h_s: ArrayLike, n: ArrayLike, states: ArrayLike) -> Array:
-    """The smallest `e_i0` that Bauer's law (hyp) admits for every initial state, the
-    largest `initial_limits`. Below it a test starts looser than the loosest state of its
-    pressure, which the model excludes (its equations still compute there)."""
-    return jnp.max(initial_limits(h_s, n, states))
-
-
 def a_coefficient(hp: HypoParams) -> Array:
     """`a = sqrt(3)(3 - sin phi_c)/(2 sqrt(2) sin phi_c)` (hyp)."""
     s = jnp.sin(jnp.deg2rad(hp.phi_c))
