@@ -29,7 +29,7 @@
 # one's divergences hold TX-19 from a stiff step again (earlier, at eps_a 0.0086): the
 # approach of the yield edge, so the variant with its critical state inside the convex
 # region (hardening_nD_stable, as on the joint KFS set), reports/fundao/four_tests_stable/.
-#   bash scripts/fundao.sh PATH/TO/test_results.csv          all three steps
+#   bash scripts/fundao.sh PATH/TO/test_results.csv          every step, in this order
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --first  the first step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --next   the second step only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --third  the third step only
@@ -40,12 +40,17 @@
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --baseline  the hypoplastic baseline only
 #   bash scripts/fundao.sh PATH/TO/test_results.csv --baseline-next  its next step only
 set -euo pipefail
+STEPS=(--first --next --third --third-next --third-strict --third-fine --stable --baseline
+       --baseline-next)
 if [[ $# -lt 1 || ! -f "$1" ]]; then
-    echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [--first|--next|--third|--third-next|--third-strict|--third-fine|--stable|--baseline|--baseline-next] (file not found: ${1:-none})" >&2
+    echo "usage: bash scripts/fundao.sh PATH/TO/test_results.csv [$(IFS='|'; echo "${STEPS[*]}")] (file not found: ${1:-none})" >&2
     exit 2
 fi
 step="${2:-all}"
-case "$step" in all | --first | --next | --third | --third-next | --third-strict | --third-fine | --stable | --baseline | --baseline-next) ;; *) echo "fundao.sh: unknown option $step (--first, --next, --third, --third-next, --third-strict, --third-fine, --stable, --baseline, --baseline-next)" >&2; exit 2 ;; esac
+if [[ "$step" != all && " ${STEPS[*]} " != *" $step "* ]]; then
+    echo "fundao.sh: unknown option $step (${STEPS[*]})" >&2
+    exit 2
+fi
 SRC="$(cd "$(dirname "$1")" && pwd)/$(basename "$1")"
 cd "$(dirname "$0")/.."
 ROOT="$PWD"
@@ -68,6 +73,13 @@ run() {  # run MODEL DEST NAME [job init options...]
     echo "wrote $dest/"
 }
 
+four() {  # four MODEL FOLDER NAME [job init options...]: TX-18 fitted too, reports/fundao/FOLDER
+    local model="$1" folder="$2" name="$3"
+    shift 3
+    .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab" --also-fit TX-18
+    run "$model" "reports/fundao/$folder" "$name" "$@"
+}
+
 if [[ "$step" == all || "$step" == --first ]]; then
     run hardening_nD reports/fundao fundao-hardening_nD
 fi
@@ -75,27 +87,22 @@ if [[ "$step" == all || "$step" == --next ]]; then
     run hardening reports/fundao/hardening fundao-hardening --sampler target_accept=0.95 --sampler samples=1000
 fi
 if [[ "$step" == all || "$step" == --third ]]; then
-    .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab" --also-fit TX-18
-    run hardening_nD reports/fundao/four_tests fundao-hardening_nD-four
+    four hardening_nD four_tests fundao-hardening_nD-four
 fi
 if [[ "$step" == all || "$step" == --third-next ]]; then
-    .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab" --also-fit TX-18
-    run hardening_nD reports/fundao/four_tests_longer fundao-hardening_nD-four-longer \
+    four hardening_nD four_tests_longer fundao-hardening_nD-four-longer \
         --sampler samples=1000 --sampler target_accept=0.95
 fi
 if [[ "$step" == all || "$step" == --third-strict ]]; then
-    .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab" --also-fit TX-18
-    run hardening_nD reports/fundao/four_tests_strict fundao-hardening_nD-four-strict \
+    four hardening_nD four_tests_strict fundao-hardening_nD-four-strict \
         --sampler samples=1000 --sampler target_accept=0.99
 fi
 if [[ "$step" == all || "$step" == --third-fine ]]; then
-    .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab" --also-fit TX-18
-    run hardening_nD reports/fundao/four_tests_fine fundao-hardening_nD-four-fine \
+    four hardening_nD four_tests_fine fundao-hardening_nD-four-fine \
         --sampler samples=1000 --sampler target_accept=0.99 --solver substeps=6
 fi
 if [[ "$step" == all || "$step" == --stable ]]; then
-    .venv/bin/python scripts/fundao_tests.py "$SRC" "$WORK/lab" --also-fit TX-18
-    run hardening_nD_stable reports/fundao/four_tests_stable fundao-hardening_nD_stable-four \
+    four hardening_nD_stable four_tests_stable fundao-hardening_nD_stable-four \
         --sampler samples=1000 --sampler target_accept=0.99
 fi
 if [[ "$step" == all || "$step" == --baseline ]]; then
