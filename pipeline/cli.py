@@ -154,21 +154,18 @@ def cmd_job_init(args) -> int:
     from pipeline.calibration.jobinit import init_job
     from pipeline.io import UserError
 
-    fix: dict[str, str | None] = {}
-    for item in args.fix:
-        n, _, v = item.partition("=")
-        fix[n.strip()] = v.strip() or None
-    def pairs(option: str, items: list[str], example: str) -> dict[str, str]:
-        out = {}
+    def pairs(option: str, items: list[str], example: str | None) -> dict[str, str | None]:
+        """NAME=VALUE items; with no `example` a bare NAME is allowed (its value None)."""
+        out: dict[str, str | None] = {}
         for item in items:
             k, eq, v = item.partition("=")
-            if not eq:
+            if not eq and example is not None:
                 raise UserError(f"{option} {item}: write KEY=VALUE, e.g. {example}")
-            out[k.strip()] = v.strip()
+            out[k.strip()] = v.strip() or None
         return out
 
     out = init_job(args.tests, args.model, args.out, name=args.name, e_min=args.e_min,
-                   e_max=args.e_max, force=args.force, fix=fix,
+                   e_max=args.e_max, force=args.force, fix=pairs("--fix", args.fix, None),
                    sampler=pairs("--sampler", args.sampler, "target_accept=0.95"),
                    prior=pairs("--prior", args.prior, "phi_c=31.5"),
                    solver=pairs("--solver", args.solver, "substeps=6"))

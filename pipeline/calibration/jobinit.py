@@ -312,6 +312,7 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
                             f"{', '.join(free)})")
         prior_loc[n] = _number(f"--prior {n}={v}", v, "the prior centre is not a number")
     settings = {**SAMPLER_WRITTEN, **_section_settings("sampler", sampler or {})}
+    solver_settings = _section_settings("solver", solver or {})
     try:
         params = families.make(model, {**FIXED[model], **fixed, **prior_loc})
     except ValueError as exc:
@@ -333,7 +334,7 @@ def init_job(table: str | Path, model: str, out: str | Path, name: str | None = 
         tests.append(t)
     tpl = JobTemplate(name=name, model=model, output=f"runs/{name}", fixed=fixed,
                       prior_loc=prior_loc, free=tuple(free), sampler=settings,
-                      solver=_section_settings("solver", solver or {}),
+                      solver=solver_settings,
                       header=f"written by gsh job init from {table.name}")
     text = job_text(tpl, tests)
     from pipeline.calibration.job import load_job
