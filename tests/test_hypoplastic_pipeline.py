@@ -78,9 +78,10 @@ def test_job_init_and_parse_a_hypoplastic_job(tmp_path):
     assert float(v2["e_d0"]) < float(v2["e_c0"]) < float(v2["e_i0"])
 
 
-def _bauer_e_d(e_d0, h_s, n, p0):
-    """Bauer's densest void ratio at `p0` [Pa], written out here (not `H`'s)."""
-    return e_d0 * math.exp(-((3.0 * p0 / h_s) ** n))
+def _bauer(e_x0, h_s, n, p0):
+    """A limit void ratio (`e_d`, `e_c`, `e_i`) at `p0` [Pa] by Bauer's law from its value
+    at `p = 0`, written out here (not `H`'s)."""
+    return e_x0 * math.exp(-((3.0 * p0 / h_s) ** n))
 
 
 def _wide_draws(tmp_path, seed: int, count: int = 200):
@@ -119,18 +120,13 @@ def test_e_d0_is_sampled_below_every_tests_densest_state(tmp_path):
     for spec, states, z, v in _wide_draws(tmp_path, 3):
         top = min(v["e_c0"], *_lines_through(states, v))
         for e0, p0 in states:
-            assert _bauer_e_d(v["e_d0"], v["h_s"], v["n"], p0) < e0
+            assert _bauer(v["e_d0"], v["h_s"], v["n"], p0) < e0
         assert v["e_d0"] < v["e_c0"]
         closest = max(closest, v["e_d0"] / top)
         back = to_coordinate("e_d0", v["e_d0"], spec.free, v, "hypoplastic", None,
                              spec.initial_states)
         assert back == pytest.approx(float(z["e_d0"]), abs=1e-6)
     assert closest > 0.999
-
-
-def _bauer_e_i(e_i0, h_s, n, p0):
-    """Bauer's loosest void ratio at `p0` [Pa], written out here (not `H`'s)."""
-    return e_i0 * math.exp(-((3.0 * p0 / h_s) ** n))
 
 
 def test_e_i0_is_sampled_above_every_tests_loosest_state(tmp_path):
@@ -144,7 +140,7 @@ def test_e_i0_is_sampled_above_every_tests_loosest_state(tmp_path):
         plain = max(v["e_c0"], *_lines_through(states, v))
         tests_looser_than_e_c0 += plain > v["e_c0"]
         for e0, p0 in states:
-            assert e0 < _bauer_e_i(v["e_i0"], v["h_s"], v["n"], p0)
+            assert e0 < _bauer(v["e_i0"], v["h_s"], v["n"], p0)
         assert v["e_c0"] < v["e_i0"]
         bottom = float(loosest_bottom(v["e_c0"], v["h_s"], v["n"], spec.initial_states))
         assert plain <= bottom <= plain * math.exp(LOOSEST_SMOOTHING * math.log(4))
