@@ -11,10 +11,12 @@ once per call, in radial/axial components, from the stiffness that
 the condition is then a few multiplications for any `v` (no matrix products: under
 `vmap` those are slow on CPU).
 With `T_g` a state variable, `d_t u` and `d_t rho` are affine in `v`, so one Newton step
-is exact. With the stationary `T_g(v)` of n9 the condition is nonlinear (homogeneous of
-degree one in `v`): Newton from the elastic solution (`T_g = 0`). The iterations run
-without gradient; one last step carries it (with its Jacobian held constant), which
-gives the implicit-function derivative at convergence.
+is exact. With the stationary `T_g(v)` of n9 (and no `P_T`, the reduced scenes) the
+condition is affine in `v` at fixed `T_g` and n9 is a quadratic in `T_g` along the
+solutions: closed form (`solve_stationary`), no iteration. With `P_T` kept, and for
+hypoplasticity, Newton from the law's linear part (GSH: the elastic solution,
+`T_g = 0`); its iterations run without gradient and one last step carries it (with its
+Jacobian held constant), which gives the implicit-function derivative at convergence.
 
 Known directions enter as rows `v_i - v_prescribed_i = 0`, so one 2x2 solve covers every
 control (strain, stress, mixed). `P_T` enters through its density dependence; its
@@ -185,6 +187,67 @@ def solve_mixed(
     return v_new, jnp.max(jnp.abs(v_new - v_prev)) / scale, det, folded
 
 
+def solve_stationary(
+    t: ArrayLike,
+    scene: Scene,
+    stress_rate,
+    p: Params,
+) -> tuple[Array, Array, Array, Array, Array]:
+    """The control with n9's stationary `T_g`, solved in closed form.
+
+    `stress_rate(v2, T_g)` is affine in the rates `v2` and in `T_g` (no `P_T`: the
+    relaxation rates are `T_g` times functions of the state, the variants' reversible
+    terms linear in `v`), so the control is `J v + g T_g + c = 0`, and its rates are
+    `v(T_g) = v_c + T_g v_g`. n9 with n13 asks `gamma1 T_g^2 + gamma0 T_g = S(v)`, with
+    `S` n8's production (a quadratic form of `v`, `transport.Tg_source_form`): along
+    `v(T_g)` a quadratic in `T_g`,
+
+        (gamma1 - S_gg) T_g^2 + (gamma0 - 2 S_cg) T_g - S_cc = 0,
+
+    `S_xy = S(v_x, v_y)`. Its root `T_g = 2 S_cc / (B + sqrt(B^2 + 4 A S_cc))` is the
+    one continuous with the elastic solution `T_g = 0`, and the only non-negative one
+    that keeps the sign of the control's determinant: with `A > 0` it is the only
+    non-negative root; with `A < 0` the other lies beyond the fold, where the full
+    Jacobian's determinant `det(J) sqrt(disc) / (2 gamma1 T_g + gamma0)` has changed sign.
+    Where no non-negative root exists (the discriminant is negative, or `B <= 0`), no
+    rates satisfy the control: a limit point of the law (the fold that Newton's iterates
+    straddled before, `newton_until_converged`). The gradient is the closed form's own,
+    the implicit-function derivative of the control exactly. (The closed form without
+    gradient and one Newton step from its root to carry it, as `solve_mixed` does, was
+    measured too: the extra evaluation of the residual cost the forward pass about 40 %,
+    and the gradient was no cheaper.)
+
+    Returns `(v2, T_g, step, det, folded)` as `solve_velocity`: `step` 0 where solved and
+    `inf` where not; `det = det(J)`, the controlled stiffness at fixed `T_g`, whose sign
+    is that of the full Jacobian at the root and which vanishes at the convexity limit.
+    """
+    v_known = scene.prescribed_rate(t)
+    unknown = jnp.array(scene.unknown)
+    target, target_rate = scene.program.target_and_rate(t)
+
+    def residual(v2: Array, T_g: Array) -> Array:
+        sig, dsig = stress_rate(v2, T_g)
+        ctrl = dsig - target_rate - (target - sig) / scene.drift_time
+        return jnp.where(unknown, ctrl, v2 - v_known)
+
+    zero = jnp.zeros(2, jnp.float64)
+    c, tangent = jax.linearize(residual, zero, jnp.zeros((), jnp.float64))
+    cols = jax.vmap(tangent)(jnp.eye(3, 2, dtype=zero.dtype), jnp.eye(3, dtype=zero.dtype)[:, 2])
+    J, g = cols[:2].T, cols[2]
+    v_c, v_g = -solve2(J, c), -solve2(J, g)
+    Vc, Vg = expand(v_c), expand(v_g)
+    A = p.gamma1 - transport.Tg_source_form(Vg, Vg, p)
+    B = p.gamma0 - 2.0 * transport.Tg_source_form(Vc, Vg, p)
+    S_cc = transport.Tg_source_form(Vc, Vc, p)
+    disc = B * B + 4.0 * A * S_cc
+    real = disc >= 0
+    den = B + jnp.sqrt(jnp.where(real, disc, 0.0))
+    solved = real & (den > 0)
+    T_g = jnp.where(solved, 2.0 * S_cc / jnp.where(solved, den, 1.0), 0.0)
+    det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+    return v_c + T_g * v_g, T_g, jnp.where(solved, 0.0, jnp.inf), det, ~solved
+
+
 def solve_velocity(
     t: ArrayLike,
     u: Array,
@@ -216,6 +279,9 @@ def solve_velocity(
             P_T, dPT_drho = jax.value_and_grad(energy.P_T, argnums=1)(T_g, rho, p, a)
             sig, dsig = sig + P_T, dsig + dPT_drho * drho
         return sig, dsig
+
+    if T_g_state is None and not terms.P_T:
+        return solve_stationary(t, scene, stress_rate, p)
 
     def law(v2: Array, linear: bool) -> tuple[Array, Array]:
         linear = linear and T_g_state is None

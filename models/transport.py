@@ -14,17 +14,19 @@ from jax.typing import ArrayLike
 from .params import Params
 
 
-def shear_strain_source(v_diag: Array) -> tuple[Array, Array]:
-    """`v_s^2 = v*_ij v*_ij` and `v_ll` of a principal velocity gradient (n8)."""
-    v_ll = jnp.sum(v_diag)
-    dev = v_diag - v_ll / 3.0
-    return jnp.sum(dev * dev), v_ll
+def Tg_source_form(a: Array, b: Array, p: Params) -> Array:
+    """The symmetric bilinear form of n8's production, `eta1 a*:b* + zeta1 a_ll b_ll`, of
+    two principal velocity gradients: `Tg_source(v) = Tg_source_form(v, v)`. The control
+    (`control.solve_stationary`) needs it between two different rates, where the
+    polarisation of `Tg_source` would cancel digits."""
+    a_ll, b_ll = jnp.sum(a), jnp.sum(b)
+    return p.eta1 * jnp.sum((a - a_ll / 3.0) * (b - b_ll / 3.0)) + p.zeta1 * a_ll * b_ll
 
 
 def Tg_source(v_diag: Array, p: Params) -> Array:
-    """Production of granular entropy per `T_g`: `eta1 v_s^2 + zeta1 v_ll^2` (n8 / T_g)."""
-    v_s2, v_ll = shear_strain_source(v_diag)
-    return p.eta1 * v_s2 + p.zeta1 * v_ll * v_ll
+    """Production of granular entropy per `T_g`: `eta1 v_s^2 + zeta1 v_ll^2`, with
+    `v_s^2 = v*_ij v*_ij` (n8 / T_g)."""
+    return Tg_source_form(v_diag, v_diag, p)
 
 
 def Tg_loss(T_g: ArrayLike, p: Params) -> Array:

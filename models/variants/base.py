@@ -6,9 +6,11 @@ A variant may (docs/physics.md, "Variants")
   (n3), linear in `v`, together with the reciprocal stress `sigma_ij += S_ij(u, pi, rho)`
   (n12) that energy conservation requires: `S : v = pi : R(v)` for every `v`, so the
   work of the added stress is exactly the energy the added strain rate stores;
-- replace the relaxation rates `1/tau`, `1/tau1` (n2a) by functions of the state
-  `(u, rho, T_g)`; they must stay `>= 0`, which keeps the dissipation
-  `pi : (d_t u_reversible - d_t u) >= 0`;
+- replace the relaxation rates `1/tau`, `1/tau1` (n2a) by `T_g` times functions of the
+  state `(u, rho)`; they must stay `>= 0`, which keeps the dissipation
+  `pi : (d_t u_reversible - d_t u) >= 0`. Proportional to `T_g` as in the seed, so that
+  the control with stationary `T_g` has its closed form (`control.solve_stationary`;
+  tests/test_control.py checks it for every variant);
 - register parameters of its own (unit, bounds, default, sampling coordinate, prior
   width), carried in `Params.extra`, and say which parameters a new calibration frees;
 - sample a shared parameter in another coordinate where its physics fixes the sign
