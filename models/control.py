@@ -46,16 +46,19 @@ def _stress_of_pi(u: Array, pi: Array, rho: ArrayLike, p: Params, terms) -> Arra
     return (1.0 - p.alpha) * pi + get_variant(terms.model).stress(u, pi, rho, p)
 
 
-def stress_part_jacobian(u: Array, rho: ArrayLike, p: Params,
-                         terms) -> tuple[Array, Array, Array]:
+def stress_part_jacobian(u: Array, rho: ArrayLike, p: Params, terms,
+                         response: energy.ElasticResponse | None = None
+                         ) -> tuple[Array, Array, Array]:
     """`elastic_stress_part` in (radial, axial) components and its derivatives.
 
     Returns `(sig2, K, k_rho)`: `K[:, j] = d sig2/d u2_j` (a radial strain acts on xx and
     yy alike) and `k_rho = d sig2/d rho`. `d pi/du = -M` and `d pi/d rho` come from the
     energy's invariant derivatives; the variant's stress is differentiated forward along
-    those three tangents.
+    those three tangents. `response`: `energy.principal_response` at `(u, rho)`, where the
+    caller has it.
     """
-    r = energy.principal_response(u, rho, p, terms.cap, terms.exponent)
+    r = (energy.principal_response(u, rho, p, terms.cap, terms.exponent) if response is None
+         else response)
     du = jnp.array([[1.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
     dpi = jnp.stack([-(r.M[0] + r.M[1]), -r.M[2], r.dpi_drho])
     drho = jnp.array([0.0, 0.0, 1.0])
@@ -257,10 +260,12 @@ def solve_velocity(
     scene: Scene,
     newton_iters: int = 4,
     guess: Array | None = None,
+    response: energy.ElasticResponse | None = None,
 ) -> tuple[Array, Array, Array, Array, Array]:
     """GSH's control: `solve_mixed` with the rate of `sigma^s(u, rho)` (module docstring).
 
-    Returns `(v2, T_g, step, det, folded)`.
+    Returns `(v2, T_g, step, det, folded)`. `response`: the energy's derivatives at the
+    state (`energy.principal_response`), where the caller has them.
     """
     terms = scene.terms
     if not any(scene.unknown):
@@ -268,7 +273,7 @@ def solve_velocity(
         return (v2, granular_temperature(expand(v2), T_g_state, p), jnp.zeros(()),
                 jnp.ones(()), jnp.asarray(False))
     a = rates.effective_a(p, terms)
-    sig_e, K, k_rho = stress_part_jacobian(u, rho, p, terms)
+    sig_e, K, k_rho = stress_part_jacobian(u, rho, p, terms, response)
 
     def stress_rate(v2: Array, T_g: ArrayLike) -> tuple[Array, Array]:
         v = expand(v2)

@@ -206,10 +206,15 @@ def _unpack(y: Array, dynamic: bool):
 
 
 def _rates(t, y, p: Params, scene: Scene, solver: SolverConfig, guess=None):
-    """State rates and the control's solution `(v2, T_g, rel_step, det, folded)` at
-    `(t, y)` (`control.solve_mixed`)."""
+    """State rates and the control's solution `(v2, T_g, rel_step, det, folded, response)`
+    at `(t, y)` (`control.solve_mixed`); `response` is the energy's derivatives at the
+    state where the control needed them (`energy.principal_response`: the outputs reuse
+    them, a quarter of a drained curve's cost), else None."""
     u, rho, T_g = _unpack(y, scene.terms.dynamic)
-    control = solve_velocity(t, u, rho, T_g, p, scene, newton_iters(solver, scene), guess)
+    response = (energy.principal_response(u, rho, p, scene.terms.cap, scene.terms.exponent)
+                if any(scene.unknown) else None)
+    control = (*solve_velocity(t, u, rho, T_g, p, scene, newton_iters(solver, scene), guess,
+                               response), response)
     v2, T_used = control[0], control[1]
     v = expand(v2)
     du = rates.elastic_strain_rate(u, v, rho, T_used, p, scene.terms)
@@ -221,13 +226,14 @@ def _rates(t, y, p: Params, scene: Scene, solver: SolverConfig, guess=None):
 
 def _observe(y, control, p: Params, scene: Scene):
     """Outputs and failure flags at one saved state, given the control's solution there."""
-    v2, T_used, rel_step, _, folded = control
+    v2, T_used, rel_step, _, folded, r = control
     u, rho, _ = _unpack(y, scene.terms.dynamic)
-    sig = rates.stress(u, rho, T_used, expand(v2), p, scene.terms)
+    if r is None:
+        r = energy.principal_response(u, rho, p, scene.terms.cap, scene.terms.exponent)
+    sig = rates.stress(u, rho, T_used, expand(v2), p, scene.terms, pi=r.pi)
     s_r, s_a = sig[0], sig[2]
     Delta, us2 = energy.invariants(jnp.diag(u))
-    min_eig = energy.min_eigenvalue_axisymmetric(
-        energy.principal_response(u, rho, p, scene.terms.cap, scene.terms.exponent))
+    min_eig = energy.min_eigenvalue_axisymmetric(r)
     out = dict(
         eps_a=-y[4], eps_v=jnp.log(rho / scene.rho0), q=s_a - s_r, p=(s_a + 2.0 * s_r) / 3.0,
         e=scene.rho_s / rho - 1.0, T_g=T_used, Delta=Delta, u_s=jnp.sqrt(us2), min_eig=min_eig,
@@ -284,7 +290,7 @@ def _hypo_rates(t, y, hp, scene: Scene, solver: SolverConfig, guess=None):
     v = expand(v2)
     dy = jnp.concatenate([reduce(hypoplastic.stress_rate(sigma, e, v, hp)),
                           hypoplastic.void_ratio_rate(e, v)[None], v2])
-    return dy, (v2, jnp.zeros(()), rel_step, det, folded)
+    return dy, (v2, jnp.zeros(()), rel_step, det, folded, None)
 
 
 def _hypo_observe(y, control, hp, scene: Scene):

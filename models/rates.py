@@ -60,9 +60,12 @@ def Tg_rate(T_g: ArrayLike, rho: ArrayLike, v: Array, p: Params, terms: Terms) -
     return (ds_g - T_g * drb_drho * density_rate(rho, v)) / rb
 
 
-def static_stress(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params, terms: Terms) -> Array:
-    """Rate-free part of n12: `(1-alpha) pi_ij + P_T delta_ij` plus the variant's stress."""
-    pi = energy.elastic_stress(u, rho, p, terms.cap, terms.exponent)
+def static_stress(u: Array, rho: ArrayLike, T_g: ArrayLike, p: Params, terms: Terms,
+                  pi: Array | None = None) -> Array:
+    """Rate-free part of n12: `(1-alpha) pi_ij + P_T delta_ij` plus the variant's stress;
+    `pi` the elastic stress at `(u, rho)` where the caller has it."""
+    if pi is None:
+        pi = energy.elastic_stress(u, rho, p, terms.cap, terms.exponent)
     s = (1.0 - p.alpha) * pi + energy.P_T(T_g, rho, p, effective_a(p, terms))
     return s + get_variant(terms.model).stress(u, pi, rho, p)
 
@@ -76,6 +79,8 @@ def viscous_stress(v: Array, T_g: ArrayLike, p: Params, terms: Terms) -> Array:
     return -zeta_g * v_ll - eta_g * (v - v_ll / 3.0)
 
 
-def stress(u: Array, rho: ArrayLike, T_g: ArrayLike, v: Array, p: Params, terms: Terms) -> Array:
-    """Total stress (momentum flux), positive in compression (n12) [Pa]."""
-    return static_stress(u, rho, T_g, p, terms) + viscous_stress(v, T_g, p, terms)
+def stress(u: Array, rho: ArrayLike, T_g: ArrayLike, v: Array, p: Params, terms: Terms,
+           pi: Array | None = None) -> Array:
+    """Total stress (momentum flux), positive in compression (n12) [Pa]; `pi` as in
+    `static_stress`."""
+    return static_stress(u, rho, T_g, p, terms, pi) + viscous_stress(v, T_g, p, terms)
