@@ -217,8 +217,9 @@ def solve_stationary(
     straddled before, `newton_until_converged`). The gradient is the closed form's own,
     the implicit-function derivative of the control exactly. (The closed form without
     gradient and one Newton step from its root to carry it, as `solve_mixed` does, was
-    measured too: the extra evaluation of the residual cost the forward pass about 40 %,
-    and the gradient was no cheaper.)
+    measured too, on `gsh bench forward`'s curve: the extra evaluation of the residual
+    cost the forward pass 40 % and saved 4-9 % of a value and gradient, to the same
+    gradient to 11 digits.)
 
     Returns `(v2, T_g, step, det, folded)` as `solve_velocity`: `step` 0 where solved and
     `inf` where not; `det = det(J)`, the controlled stiffness at fixed `T_g`, whose sign
