@@ -82,6 +82,22 @@ def _value_and_jacobian(f, x: Array) -> tuple[Array, Array]:
     return r, J
 
 
+def control_residual(t: ArrayLike, scene: Scene, law):
+    """The control at `t` as a function of the rates: `residual(v2, *args)` is, for each
+    unknown direction, `d/dt sigma - d/dt target - (target - sigma)/t_c` with `(sigma,
+    d/dt sigma) = law(v2, *args)`, and `v_i - v_prescribed_i` for each known one."""
+    v_known = scene.prescribed_rate(t)
+    unknown = jnp.array(scene.unknown)
+    target, target_rate = scene.program.target_and_rate(t)
+
+    def residual(v2: Array, *args) -> Array:
+        sig, dsig = law(v2, *args)
+        ctrl = dsig - target_rate - (target - sig) / scene.drift_time
+        return jnp.where(unknown, ctrl, v2 - v_known)
+
+    return residual
+
+
 NEWTON_CONVERGED = 1e-8  # a Newton correction this small (relative to |v|) ends the loop
 NEWTON_EXTRA = 8  # iterations allowed beyond a law's own count before the control fails
 
@@ -159,12 +175,7 @@ def solve_mixed(
     """
     v_known = scene.prescribed_rate(t)
     unknown = jnp.array(scene.unknown)
-    target, target_rate = scene.program.target_and_rate(t)
-
-    def residual(v2: Array, linear: bool) -> Array:
-        sig, dsig = law(v2, linear)
-        ctrl = dsig - target_rate - (target - sig) / scene.drift_time
-        return jnp.where(unknown, ctrl, v2 - v_known)
+    residual = control_residual(t, scene, law)
 
     def step(v2: Array, linear: bool, with_det: bool = False):
         # J carries no gradient: at convergence (r = 0) the step's derivative is then
@@ -225,15 +236,7 @@ def solve_stationary(
     `inf` where not; `det = det(J)`, the controlled stiffness at fixed `T_g`, whose sign
     is that of the full Jacobian at the root and which vanishes at the convexity limit.
     """
-    v_known = scene.prescribed_rate(t)
-    unknown = jnp.array(scene.unknown)
-    target, target_rate = scene.program.target_and_rate(t)
-
-    def residual(v2: Array, T_g: Array) -> Array:
-        sig, dsig = stress_rate(v2, T_g)
-        ctrl = dsig - target_rate - (target - sig) / scene.drift_time
-        return jnp.where(unknown, ctrl, v2 - v_known)
-
+    residual = control_residual(t, scene, stress_rate)
     zero = jnp.zeros(2, jnp.float64)
     c, tangent = jax.linearize(residual, zero, jnp.zeros((), jnp.float64))
     cols = jax.vmap(tangent)(jnp.eye(3, 2, dtype=zero.dtype), jnp.eye(3, dtype=zero.dtype)[:, 2])
