@@ -208,8 +208,8 @@ def _unpack(y: Array, dynamic: bool):
 def _rates(t, y, p: Params, scene: Scene, solver: SolverConfig, guess=None):
     """State rates and the control's solution `(v2, T_g, rel_step, det, folded, response)`
     at `(t, y)` (`control.solve_mixed`); `response` is the energy's derivatives at the
-    state where the control needed them (`energy.principal_response`: the outputs reuse
-    them, a quarter of a drained curve's cost), else None."""
+    state where the control needed them (`energy.principal_response`), else None: the
+    outputs reuse them instead of computing them again at every output point."""
     u, rho, T_g = _unpack(y, scene.terms.dynamic)
     response = (energy.principal_response(u, rho, p, scene.terms.cap, scene.terms.exponent)
                 if any(scene.unknown) else None)
