@@ -69,10 +69,14 @@ def stress_part_jacobian(u: Array, rho: ArrayLike, p: Params, terms,
     return reduce(sig), jnp.stack([reduce(cols[0]), reduce(cols[1])], axis=1), reduce(cols[2])
 
 
+def det2(J: Array) -> Array:
+    """Determinant of a 2x2 matrix."""
+    return J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+
+
 def solve2(J: Array, r: Array) -> Array:
     """`J^{-1} r` for a 2x2 system by Cramer's rule (a LAPACK call costs more than the solve)."""
-    det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
-    return jnp.stack([J[1, 1] * r[0] - J[0, 1] * r[1], J[0, 0] * r[1] - J[1, 0] * r[0]]) / det
+    return jnp.stack([J[1, 1] * r[0] - J[0, 1] * r[1], J[0, 0] * r[1] - J[1, 0] * r[0]]) / det2(J)
 
 
 def _value_and_jacobian(f, x: Array) -> tuple[Array, Array]:
@@ -183,7 +187,7 @@ def solve_mixed(
         # not differentiate the Jacobian (second derivatives of the stiffness)
         r, J = _value_and_jacobian(lambda x: residual(x, linear), v2)
         J = jax.lax.stop_gradient(J)
-        return v2 - solve2(J, r), J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+        return v2 - solve2(J, r), det2(J)
 
     v2 = jnp.where(unknown, 0.0, v_known)
     folded = jnp.asarray(False)
@@ -251,8 +255,7 @@ def solve_stationary(
     den = B + jnp.sqrt(jnp.where(real, disc, 0.0))
     solved = real & (den > 0)
     T_g = jnp.where(solved, 2.0 * S_cc / jnp.where(solved, den, 1.0), 0.0)
-    det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
-    return v_c + T_g * v_g, T_g, jnp.where(solved, 0.0, jnp.inf), det, ~solved
+    return v_c + T_g * v_g, T_g, jnp.where(solved, 0.0, jnp.inf), det2(J), ~solved
 
 
 def solve_velocity(
