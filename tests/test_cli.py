@@ -164,5 +164,20 @@ def test_bench_forward_writes_its_figures(tmp_path):
     # the exponent read at n_D = 1/2 is the seed's energy, to rounding
     assert df.loc["exponent_q_difference", "value"] < 1e-12
     assert set(df.commit) != {""} and df.cores.min() >= 1
+    assert "at this curve's error" in df.loc["speedup_one_curve", "note"]
     printed = f"{df.loc['forward', 'value']:.3f} ms"
     assert printed in proc.stdout
+
+
+def test_cost_at_equal_error_is_exact_for_a_power_law():
+    from pipeline.studies.bench import at_error
+
+    def cost(e):  # a fourth-order method: time ~ error^(-1/4)
+        return 3e-3 * e ** -0.25
+
+    e0, e1 = 2e-6, 1e-7
+    for err in (1e-6, 5e-7, 1.3e-7):
+        assert at_error(err, (e0, cost(e0)), (e1, cost(e1))) == pytest.approx(cost(err),
+                                                                              rel=1e-12)
+    # the bracket's ends are its settings' own times
+    assert at_error(e1, (e0, 1.0), (e1, 2.0)) == pytest.approx(2.0)

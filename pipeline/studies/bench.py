@@ -3,7 +3,9 @@
 Prints compile time, time per curve after JIT, vmapped throughput, the gradient/forward
 time ratio, the cost of reading the energy's exponent `n_D` at 1/2 (`Terms.exponent`) and
 the ratio against SciPy's `solve_ivp` (LSODA and Radau) on the same equations, each with
-its `q` error against a tight-tolerance solution. Timings are
+its `q` error against a tight-tolerance solution. The ratio is at equal error: SciPy's time
+interpolated (log-log) between its two tolerances whose errors bracket this curve's (the
+more exact of them alone had made SciPy pay for digits this curve does not have). Timings are
 medians of repeats in this process, pinned to one CPU core. With `--out` the same figures
 go to `forward.csv` (one row per figure, with the machine, the commit and the date), so a
 number quoted in the README can be traced to a file.
@@ -112,6 +114,14 @@ def _scipy_curve(method, rtol, p, scene):
     return run, np.asarray(q_of(jnp.asarray(ys))), sol.nfev
 
 
+def at_error(err: float, looser: tuple[float, float], tighter: tuple[float, float]) -> float:
+    """The time of a solver at error `err`, interpolated in log-log between two of its
+    settings `(error, time)` whose errors bracket `err`: the cost at equal error."""
+    (e0, t0), (e1, t1) = looser, tighter
+    s = (np.log(err) - np.log(e0)) / (np.log(e1) - np.log(e0))
+    return float(np.exp(np.log(t0) + s * (np.log(t1) - np.log(t0))))
+
+
 def run(args) -> int:
     if args.which == "infer":
         return run_infer(args)
@@ -213,28 +223,40 @@ def run(args) -> int:
              {"figure": "exponent_q_difference", "value": d_n, "unit": "relative"}]
 
     print("  SciPy solve_ivp on the same equations (compiled JAX right-hand side):")
-    best = None
+    matched = {}
     for method in ("LSODA", "Radau"):
+        looser = None  # (rtol, time, error) of the last tolerance less exact than this curve
         for rtol in (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9):
             run_s, q, nfev = _scipy_curve(method, rtol, p, scene)
             e = float(np.max(np.abs(q - np.asarray(ref.q)))) / qmax
-            if e <= err or rtol == 1e-9:
-                t = _median_time(run_s, max(3, reps // 5))
-                print(f"    {method:5s} rtol {rtol:.0e}: {t * 1e3:8.1f} ms, q error {e:.1e}, "
-                      f"{nfev} evaluations")
-                rows += [{"figure": f"scipy_{method}", "value": t * 1e3, "unit": "ms",
-                          "note": f"rtol {rtol:.0e}, q error {e:.1e}, {nfev} evaluations"}]
-                if best is None or t < best[1]:
-                    best = (method, t, e)
-                break
-    method, t_sp, e_sp = best
-    print(f"  speed-up vs SciPy ({method}, error {e_sp:.1e} vs {err:.1e}): "
-          f"one curve {t_sp / t_fwd:,.0f}x (target >= 100), "
-          f"per curve in the batch {t_sp / (t_batch / B):,.0f}x (target >= 300)")
+            if e > err and rtol != 1e-9:
+                looser = (rtol, run_s, e, nfev)
+                continue
+            t = _median_time(run_s, max(3, reps // 5))
+            print(f"    {method:5s} rtol {rtol:.0e}: {t * 1e3:8.1f} ms, q error {e:.1e}, "
+                  f"{nfev} evaluations")
+            rows += [{"figure": f"scipy_{method}", "value": t * 1e3, "unit": "ms",
+                      "note": f"rtol {rtol:.0e}, q error {e:.1e}, {nfev} evaluations"}]
+            matched[method] = (t, e, f"rtol {rtol:.0e}")
+            if looser is not None and e < err:
+                r0, run0, e0, n0 = looser
+                t0 = _median_time(run0, max(3, reps // 5))
+                print(f"    {method:5s} rtol {r0:.0e}: {t0 * 1e3:8.1f} ms, q error {e0:.1e}, "
+                      f"{n0} evaluations")
+                rows += [{"figure": f"scipy_{method}_looser", "value": t0 * 1e3, "unit": "ms",
+                          "note": f"rtol {r0:.0e}, q error {e0:.1e}, {n0} evaluations"}]
+                matched[method] = (at_error(err, (e0, t0), (e, t)), err,
+                                   f"rtol {r0:.0e} .. {rtol:.0e}, interpolated")
+            break
+    method = min(matched, key=lambda m: matched[m][0])
+    t_sp, e_sp, how = matched[method]
+    print(f"  speed-up vs SciPy at this curve's error ({method} {how}: {t_sp * 1e3:.1f} ms at "
+          f"error {e_sp:.1e}): one curve {t_sp / t_fwd:,.0f}x (target >= 100), per curve in "
+          f"the batch {t_sp / (t_batch / B):,.0f}x (target >= 300)")
     rows += [{"figure": "speedup_one_curve", "value": t_sp / t_fwd, "unit": "ratio",
-              "note": f"against {method}"},
+              "note": f"against {method} at this curve's error ({how})"},
              {"figure": "speedup_batch", "value": t_sp / (t_batch / B), "unit": "ratio",
-              "note": f"against {method}"}]
+              "note": f"against {method} at this curve's error ({how})"}]
     if args.out:
         path = write_figures(rows, args.out, "forward.csv", pinned=pinned, repeats=reps)
         print(f"  wrote {path}")
