@@ -253,7 +253,9 @@ def run(args) -> int:
     print(f"  speed-up vs SciPy at this curve's error ({method} {how}: {t_sp * 1e3:.1f} ms at "
           f"error {e_sp:.1e}): one curve {t_sp / t_fwd:,.0f}x (target >= 100), per curve in "
           f"the batch {t_sp / (t_batch / B):,.0f}x (target >= 300)")
-    rows += [{"figure": "speedup_one_curve", "value": t_sp / t_fwd, "unit": "ratio",
+    rows += [{"figure": "scipy_at_this_error", "value": t_sp * 1e3, "unit": "ms",
+              "note": f"{method} {how}, error {e_sp:.1e}"},
+             {"figure": "speedup_one_curve", "value": t_sp / t_fwd, "unit": "ratio",
               "note": f"against {method} at this curve's error ({how})"},
              {"figure": "speedup_batch", "value": t_sp / (t_batch / B), "unit": "ratio",
               "note": f"against {method} at this curve's error ({how})"}]
