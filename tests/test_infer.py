@@ -470,3 +470,24 @@ def test_a_checkpoint_is_keyed_by_the_code(tmp_path, monkeypatch):
     assert infer._job_hash(job) == key
     monkeypatch.setattr(infer, "_code_fingerprint", lambda: "another version")
     assert infer._job_hash(job) != key
+
+
+def test_chains_sharing_one_core_say_why(monkeypatch):
+    import jax
+
+    import pipeline
+    import pipeline.calibration.infer as infer
+    from pipeline.calibration.job import load_job
+
+    prob = infer.build_problem(load_job(BUNDLED / "job.toml"))
+    monkeypatch.setattr(pipeline, "cpu_cores", lambda: 2)
+    # JAX imported before the CLI could expose the cores: one device for two chains
+    monkeypatch.setattr(jax, "local_device_count", lambda: 1)
+    line = infer._why_vectorised(prob, 2)
+    assert "XLA sees 1 device(s) for 2 chains" in line and "device_count=2" in line
+    # more chains than cores: nothing to fix, and no flag is suggested
+    monkeypatch.setattr(jax, "local_device_count", lambda: 2)
+    assert infer._why_vectorised(prob, 4) == "vectorised: 4 chains on 2 device(s)"
+    monkeypatch.setattr(infer, "parallel_chains", lambda prob: False)
+    assert "diffrax" in infer._why_vectorised(prob, 2)
+    assert infer._why_vectorised(prob, 1) == "one chain"

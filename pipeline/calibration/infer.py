@@ -585,6 +585,25 @@ def parallel_chains(prob: Problem) -> bool:
     return all(solver_for(prob.spec, scene).name == "rk4" for scene, _ in prob.groups)
 
 
+def _why_vectorised(prob: Problem, chains: int) -> str:
+    """The progress line's reason for chains that share one core."""
+    import jax
+
+    if chains < 2:
+        return "one chain"
+    if not parallel_chains(prob):
+        return "vectorised: a diffrax solver cannot run under pmap"
+    from pipeline import cpu_cores
+
+    devices, wanted = jax.local_device_count(), min(chains, cpu_cores())
+    if devices < wanted:
+        # the CLI exposes one device per core, but only before JAX is first imported
+        return (f"vectorised: XLA sees {devices} device(s) for {chains} chains; run from "
+                "the command line, or set XLA_FLAGS=--xla_force_host_platform_device_count="
+                f"{wanted} before importing JAX")
+    return f"vectorised: {chains} chains on {devices} device(s)"
+
+
 @lru_cache(maxsize=8)
 def _shared_potential(spec, idx: tuple[tuple[int, ...], ...]):
     """The problem's potential as a function of `(latent, (base, scenes, obs))`, and its
@@ -796,7 +815,8 @@ def run_job(job: Job, progress: bool = True) -> Path:
 
     if progress and ckpt["warmed"] < job.warmup:
         print(f"[{job.name}] NUTS warmup: {job.chains} chains x {job.warmup} "
-              f"({'one per core' if sampler.parallel else 'vectorised'})", flush=True)
+              f"({'one per core' if sampler.parallel else _why_vectorised(prob, job.chains)})",
+              flush=True)
 
     def advance(phase: str, count: str, total: int, keep) -> None:
         """Chunks of the sampler until `ckpt[count]` reaches `total`, each kept (`keep`)
