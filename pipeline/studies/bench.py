@@ -225,7 +225,8 @@ def run(args) -> int:
     print("  SciPy solve_ivp on the same equations (compiled JAX right-hand side):")
     matched = {}
     for method in ("LSODA", "Radau"):
-        looser = None  # (rtol, run, error, evaluations): the last tolerance less exact than this curve
+        # (rtol, run, error, evaluations) of the last tolerance less exact than this curve
+        looser = None
         for rtol in (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9):
             run_s, q, nfev = _scipy_curve(method, rtol, p, scene)
             e = float(np.max(np.abs(q - np.asarray(ref.q)))) / qmax
