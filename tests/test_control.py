@@ -10,24 +10,20 @@ import pytest
 from scipy.optimize import brentq
 
 import models
-from models import families, rates, transport
+from models import rates, transport
 from models.control import elastic_stress_part, solve_velocity
-from models.params import energy_terms
 from models.scenes import expand
 from models.variants import VARIANTS, get_variant
 
-from .test_variants import MODEL_VALUES, VALUES, _random_states
+from .test_variants import _params, _random_states, _terms
 
 MODELS = ("seed", "alpha1", "hardening_nD", "lode_saturation_nD_stable")
 
 
 def _setup(model: str, direction: str):
-    values = {} if model == "seed" else {**VALUES, **MODEL_VALUES.get(model, {})}
-    p = families.make(model, values)
-    terms = models.Terms(model=model, P_T=False, viscous=False, **energy_terms(values))
     scene = models.make_scene("drained_triaxial", 100.0, 0.7, direction=direction, n=11,
-                              terms=terms)
-    return p, scene
+                              terms=_terms(model, P_T=False, viscous=False))
+    return _params(model), scene
 
 
 def _radial_residual(v_r, u, rho, p, scene, t=0.0):
@@ -99,8 +95,7 @@ def test_relaxation_is_proportional_to_Tg_and_the_strain_rate_linear(model):
     """What the closed form needs of a variant (models/variants/base.py): `1/tau` and
     `1/tau1` are `T_g` times functions of the state, and the reversible strain rate is
     linear in `v`."""
-    values = {} if model == "seed" else {**VALUES, **MODEL_VALUES.get(model, {})}
-    p = families.make(model, values)
+    p = _params(model)
     var = get_variant(model)
     us, rhos, Ts = _random_states(np.random.default_rng(5), k=10)
     rng = np.random.default_rng(6)
