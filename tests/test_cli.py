@@ -156,7 +156,8 @@ def test_bench_forward_writes_its_figures(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     df = pd.read_csv(out / "forward.csv").set_index("figure")
     for fig in ("compile", "forward", "batch_per_curve", "grad_over_loss",
-                "speedup_one_curve", "speedup_batch"):
+                "speedup_one_curve", "speedup_batch", "forward_two_points",
+                "grad_over_loss_two_points"):
         assert np.isfinite(df.loc[fig, "value"]) and df.loc[fig, "value"] > 0, fig
     assert df.loc["batch_size", "value"] == 3
     # the default solver against the tight reference: the README's error class
@@ -167,6 +168,21 @@ def test_bench_forward_writes_its_figures(tmp_path):
     assert "at this curve's error" in df.loc["speedup_one_curve", "note"]
     printed = f"{df.loc['forward', 'value']:.3f} ms"
     assert printed in proc.stdout
+
+
+def test_the_fixed_part_is_the_benchmark_curve_cut_after_its_first_interval():
+    import models
+    from pipeline.studies.bench import bench_scene
+
+    full, short = bench_scene(), bench_scene(2)
+    assert full.n == 200 and short.n == 2
+    np.testing.assert_allclose(np.asarray(short.times), np.asarray(full.times)[:2], rtol=1e-14)
+    solver = models.default_solver(full)
+    a, b = models.simulate(models.default_params(), full, solver), models.simulate(
+        models.default_params(), short, solver)
+    # the same steps to the first output point: the short curve is the long one's start
+    np.testing.assert_allclose(np.asarray(b.q), np.asarray(a.q)[:2], rtol=1e-12)
+    assert float(a.eps_a[-1]) == pytest.approx(0.2, rel=1e-12)
 
 
 def test_cost_at_equal_error_is_exact_for_a_power_law():

@@ -3,7 +3,11 @@
 Prints compile time, time per curve after JIT, vmapped throughput, the gradient/forward
 time ratio, the cost of reading the energy's exponent `n_D` at 1/2 (`Terms.exponent`) and
 the ratio against SciPy's `solve_ivp` (LSODA and Radau) on the same equations, each with
-its `q` error against a tight-tolerance solution. The ratio is at equal error: SciPy's time
+its `q` error against a tight-tolerance solution. The forward pass, the loss and its gradient
+are also split into a fixed part (the test cut after its first output interval, where the
+call's dispatch, the initial state and the graded first steps are) and what each further
+interval adds; the gradient's ratio per interval is what a long curve's ratio tends to.
+The ratio to SciPy is at equal error: SciPy's time
 interpolated (log-log) between its two tolerances whose errors bracket this curve's (the
 more exact of them alone had made SciPy pay for digits this curve does not have). Timings are
 medians of repeats in this process, pinned to one CPU core. With `--out` the same figures
@@ -122,6 +126,47 @@ def at_error(err: float, looser: tuple[float, float], tighter: tuple[float, floa
     return float(np.exp(np.log(t0) + s * (np.log(t1) - np.log(t0))))
 
 
+def bench_scene(n: int = 200):
+    """The benchmark's curve: a drained triaxial test to 20 % axial strain in 200 points;
+    with fewer `n`, the same test cut after `n - 1` of its output intervals (its drift
+    correction's time, a tenth of a test's duration, kept the whole test's)."""
+    import equinox as eqx
+
+    import models
+
+    def test(n: int):
+        return models.make_scene("drained_triaxial", 100.0, 0.8, axial_rate=1e-5,
+                                 eps_a_max=0.2 * (n - 1) / 199, n=n)
+
+    return eqx.tree_at(lambda s: s.drift_time, test(n), test(200).drift_time)
+
+
+def curve_times(p, scene, solver, reps: int) -> dict:
+    """Compile time (the first call), then medians of `reps` calls after JIT: the forward
+    pass, a loss over its `q` and `eps_v`, and the loss's gradient; with the curve (`res`)."""
+    import jax
+    import jax.numpy as jnp
+
+    import models
+
+    def loss(p):
+        r = models.simulate(p, scene, solver)
+        return jnp.sum((r.q / 1e5) ** 2) + jnp.sum((100 * r.eps_v) ** 2)
+
+    sim = jax.jit(lambda p: models.simulate(p, scene, solver))
+    t0 = time.perf_counter()
+    res = sim(p)
+    res.q.block_until_ready()
+    compile_s = time.perf_counter() - t0
+    f_loss, g_loss = jax.jit(loss), jax.jit(jax.grad(loss))
+    f_loss(p).block_until_ready()
+    jax.block_until_ready(g_loss(p))
+    return {"res": res, "compile": compile_s,
+            "forward": _median_time(lambda: sim(p).q.block_until_ready(), reps),
+            "loss": _median_time(lambda: f_loss(p).block_until_ready(), reps),
+            "grad": _median_time(lambda: jax.block_until_ready(g_loss(p)), reps)}
+
+
 def run(args) -> int:
     if args.which == "infer":
         return run_infer(args)
@@ -158,19 +203,18 @@ def run(args) -> int:
 
     reps = args.repeats
     p = models.default_params()
-    scene = models.make_scene("drained_triaxial", 100.0, 0.8, axial_rate=1e-5, eps_a_max=0.2,
-                              n=200)
+    scene = bench_scene()
     solver = models.default_solver(scene)
     print(f"gsh bench forward: drained triaxial, 200 points to 20 % strain, default terms "
           f"({scene.terms.label()}), solver {solver.name} x{solver.substeps}; {pinned}; "
           f"median of {reps} repeats")
 
-    sim = jax.jit(lambda p: models.simulate(p, scene, solver))
-    t0 = time.perf_counter()
-    res = sim(p)
-    res.q.block_until_ready()
-    compile_s = time.perf_counter() - t0
-    t_fwd = _median_time(lambda: sim(p).q.block_until_ready(), reps)
+    times = curve_times(p, scene, solver, reps)
+    res, compile_s, t_fwd = times["res"], times["compile"], times["forward"]
+    t_loss, t_grad = times["loss"], times["grad"]
+    # the same test cut after its first interval: what a curve costs that is not per interval
+    fixed = curve_times(p, bench_scene(2), solver, reps)
+    marginal = {k: (times[k] - fixed[k]) / (scene.n - 2) for k in ("forward", "loss", "grad")}
 
     ref = models.simulate(p, scene, models.SolverConfig("tsit5", rtol=1e-12, atol=1e-15))
     qmax = float(jnp.max(jnp.abs(ref.q)))
@@ -185,23 +229,22 @@ def run(args) -> int:
     simb(batch).q.block_until_ready()
     t_batch = _median_time(lambda: simb(batch).q.block_until_ready(), max(3, reps // 5))
 
-    def loss(p):
-        r = models.simulate(p, scene, solver)
-        return jnp.sum((r.q / 1e5) ** 2) + jnp.sum((100 * r.eps_v) ** 2)
-
-    f_loss = jax.jit(loss)
-    g_loss = jax.jit(jax.grad(loss))
-    f_loss(p).block_until_ready()
-    jax.block_until_ready(g_loss(p))
-    t_loss = _median_time(lambda: f_loss(p).block_until_ready(), reps)
-    t_grad = _median_time(lambda: jax.block_until_ready(g_loss(p)), reps)
-
     rows = [{"figure": "compile", "value": compile_s, "unit": "s"},
             {"figure": "forward", "value": t_fwd * 1e3, "unit": "ms"},
             {"figure": "forward_q_error", "value": err, "unit": "relative"},
             {"figure": "batch_per_curve", "value": t_batch / B * 1e3, "unit": "ms"},
             {"figure": "batch_size", "value": B, "unit": "curves"},
-            {"figure": "grad_over_loss", "value": t_grad / t_loss, "unit": "ratio"}]
+            {"figure": "grad_over_loss", "value": t_grad / t_loss, "unit": "ratio"},
+            {"figure": "forward_two_points", "value": fixed["forward"] * 1e3, "unit": "ms",
+             "note": "the test cut after its first interval: the part not per interval"},
+            {"figure": "forward_per_interval", "value": marginal["forward"] * 1e6,
+             "unit": "us", "note": f"(forward - forward_two_points) / {scene.n - 2}"},
+            {"figure": "grad_over_loss_two_points", "value": fixed["grad"] / fixed["loss"],
+             "unit": "ratio"},
+            {"figure": "grad_over_loss_per_interval",
+             "value": marginal["grad"] / marginal["loss"], "unit": "ratio",
+             "note": "what one more output interval adds to the gradient over what it adds "
+                     "to the loss: the ratio a long curve tends to"}]
     print(f"  compile (first call)          {compile_s:8.2f} s")
     print(f"  forward, one curve            {t_fwd * 1e3:8.3f} ms   (target <= 1 ms); "
           f"q error {err:.1e}")
@@ -209,6 +252,10 @@ def run(args) -> int:
           f"curves/s, {t_batch / B * 1e3:.3f} ms per curve")
     print(f"  gradient / forward            {t_grad / t_loss:8.2f}      (target <= 2); "
           f"grad {t_grad * 1e3:.3f} ms, loss {t_loss * 1e3:.3f} ms")
+    print(f"    of it, with 2 points        {fixed['forward'] * 1e3:8.3f} ms   forward; "
+          f"gradient / loss {fixed['grad'] / fixed['loss']:.2f}")
+    print(f"    and per output interval     {marginal['forward'] * 1e6:8.3f} us   forward; "
+          f"gradient / loss {marginal['grad'] / marginal['loss']:.2f} (a long curve's limit)")
 
     # what leaving the energy's exponent out saves where n_D stays 1/2 (exact, not a
     # reduction: the curves agree to rounding)
