@@ -205,13 +205,20 @@ def _unpack(y: Array, dynamic: bool):
     return u, y[2], T_g
 
 
+# the energy's derivatives at a state, recomputed by the reverse pass instead of stored:
+# kept, they were about a hundred intermediates per RK4 stage, each a residual array of
+# the scan, and moving them cost more than computing them again (kfs-drained-alpha1's
+# value and gradient: 5.1x its value before, 3.9x recomputed; same gradient to rounding)
+_response = jax.checkpoint(energy.principal_response, static_argnums=(3, 4))
+
+
 def _rates(t, y, p: Params, scene: Scene, solver: SolverConfig, guess=None):
     """State rates and the control's solution `(v2, T_g, rel_step, det, folded, response)`
     at `(t, y)` (`control.solve_mixed`); `response` is the energy's derivatives at the
     state where the control needed them (`energy.principal_response`), else None: the
     outputs reuse them instead of computing them again at every output point."""
     u, rho, T_g = _unpack(y, scene.terms.dynamic)
-    response = (energy.principal_response(u, rho, p, scene.terms.cap, scene.terms.exponent)
+    response = (_response(u, rho, p, scene.terms.cap, scene.terms.exponent)
                 if any(scene.unknown) else None)
     control = (*solve_velocity(t, u, rho, T_g, p, scene, newton_iters(solver, scene), guess,
                                response), response)
@@ -229,7 +236,7 @@ def _observe(y, control, p: Params, scene: Scene):
     v2, T_used, rel_step, _, folded, r = control
     u, rho, _ = _unpack(y, scene.terms.dynamic)
     if r is None:
-        r = energy.principal_response(u, rho, p, scene.terms.cap, scene.terms.exponent)
+        r = _response(u, rho, p, scene.terms.cap, scene.terms.exponent)
     sig = rates.stress(u, rho, T_used, expand(v2), p, scene.terms, pi=r.pi)
     s_r, s_a = sig[0], sig[2]
     Delta, us2 = energy.invariants(jnp.diag(u))
