@@ -299,15 +299,18 @@ def build_parser() -> argparse.ArgumentParser:
     fp.set_defaults(func=cmd_seed_figures)
 
     bp = sub.add_parser("bench", help="benchmarks (print measured figures)")
-    bp.add_argument("which", choices=["forward", "infer", "stability", "accuracy", "sbc", "peers"],
-                    help="forward: speed of the integrator; infer: the bundled calibration; "
+    bp.add_argument("which", choices=["forward", "potential", "infer", "stability", "accuracy",
+                                      "sbc", "peers"],
+                    help="forward: speed of the integrator; potential: a job's potential, "
+                    "its value against its value and gradient; infer: the bundled calibration; "
                     "stability: stiff and extreme cases; accuracy: error against run time "
                     "and the cost of reductions; sbc: simulation-based calibration; peers: "
                     "side by side with GrainLearning (own venv, not in CI)")
     bp.add_argument("--repeats", type=int, default=20)
     bp.add_argument("--reps", type=int, default=None,
                     help="sbc: replications (default 50, quick 6)")
-    bp.add_argument("--seed", type=int, default=0, help="sbc: seed of the prior draws")
+    bp.add_argument("--seed", type=int, default=0,
+                    help="sbc, potential: seed of the prior draws")
     bp.add_argument("--budget-min", type=float, default=None,
                     help="sbc: start no replication after this many minutes (the same "
                          "command with the same --out resumes)")
@@ -323,7 +326,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "likelihood's calibration, no sampler; compare with a NUTS run of the "
                     "same --seed)")
     bp.add_argument("--batch", type=int, default=256)
-    bp.add_argument("--job", default=None, help="infer: job file (default: the bundled one)")
+    bp.add_argument("--job", default=None,
+                    help="infer, potential: job file (default: the bundled one)")
     bp.add_argument("--output", default=None, help="infer: output folder")
     bp.add_argument("--quick", action="store_true",
                     help="infer: at most 100 + 100 draws; stability, accuracy, sbc: the small "
@@ -332,8 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="infer: posterior error and width against wall time over solver "
                     "settings and draw counts (writes inference_cost.csv to --out)")
     bp.add_argument("--out", default=None,
-                    help="forward, infer, stability, accuracy, sbc, peers: folder for the "
-                    "CSV tables and figures (forward.csv, infer.csv, ...)")
+                    help="forward, potential, infer, stability, accuracy, sbc, peers: folder "
+                    "for the CSV tables and figures (forward.csv, infer.csv, ...)")
     bp.set_defaults(func=cmd_bench)
     return ap
 

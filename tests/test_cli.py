@@ -170,6 +170,25 @@ def test_bench_forward_writes_its_figures(tmp_path):
     assert printed in proc.stdout
 
 
+@pytest.mark.slow
+def test_bench_potential_times_a_jobs_value_and_gradient(tmp_path):
+    out = tmp_path / "bench"
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "bench", "potential",
+                           "--repeats", "2", "--out", str(out)],
+                          capture_output=True, text=True, cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    df = pd.read_csv(out / "potential.csv").set_index("figure")
+    for fig in ("value", "value_and_grad", "grad_over_value"):
+        assert np.isfinite(df.loc[fig, "value"]) and df.loc[fig, "value"] > 0, fig
+    assert df.loc["grad_over_value", "value"] == pytest.approx(
+        df.loc["value_and_grad", "value"] / df.loc["value", "value"], rel=1e-9)
+    # the bundled job at a prior draw: a finite potential, named, and no machine path
+    assert np.isfinite(df.loc["potential", "value"]) and df.loc["value", "note"] == (
+        "synthetic-drained")
+    assert str(ROOT) not in proc.stdout
+
+
 def test_the_fixed_part_is_the_benchmark_curve_cut_after_its_first_interval():
     import models
     from pipeline.studies.bench import bench_scene

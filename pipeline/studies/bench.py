@@ -167,9 +167,68 @@ def curve_times(p, scene, solver, reps: int) -> dict:
             "grad": _median_time(lambda: jax.block_until_ready(g_loss(p)), reps)}
 
 
+def pin_one_core() -> str:
+    """Pin this process to its first allowed core (timings of one thread, not of the
+    machine's load); says whether it could."""
+    try:
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+        return "pinned to one core"
+    except (AttributeError, OSError):
+        return "not pinned (no sched_setaffinity)"
+
+
+def run_potential(args) -> int:
+    """A job's potential (the negative log posterior NUTS samples) at a prior draw: its
+    value alone, and value and gradient as the MAP and the sampler evaluate them. The ratio
+    is the gradient's cost in the job's own terms, curves and solvers."""
+    import jax
+    import numpy as np
+
+    from pipeline.calibration.infer import build_problem, objective, prior_draws
+    from pipeline.calibration.job import DEFAULT_JOB, load_job
+    from pipeline.io import UserError
+
+    pinned = pin_one_core()
+    job = load_job(args.job or DEFAULT_JOB)
+    prob = build_problem(job)
+    potential, obj = objective(prob)
+    draws = prior_draws(prob.spec, obj.keys, 16, args.seed)
+    finite = [x for x in draws if np.isfinite(obj(x)[0])]
+    if not finite:
+        raise UserError(f"no finite potential at 16 prior draws of job {job.name} (seed "
+                        f"{args.seed}): every draw's curves failed; try another --seed")
+    x = finite[0]
+    # both compiled alike and timed to the result on the device: the ratio is the
+    # gradient's, not the Python around a call
+    value, value_and_grad = jax.jit(potential), jax.jit(jax.value_and_grad(potential))
+    latent = obj.latent(x)
+    v0 = float(value(latent, *obj.args))
+    jax.block_until_ready(value_and_grad(latent, *obj.args))
+    t_v = _median_time(lambda: jax.block_until_ready(value(latent, *obj.args)), args.repeats)
+    t_g = _median_time(lambda: jax.block_until_ready(value_and_grad(latent, *obj.args)),
+                       args.repeats)
+    print(f"gsh bench potential: {job.name} ({len(obj.keys)} latent coordinates, "
+          f"{len(job.tests)} curves) at a prior draw; {pinned}; median of {args.repeats}")
+    print(f"  value               {t_v * 1e3:8.3f} ms   (potential {v0:.6g})")
+    print(f"  value and gradient  {t_g * 1e3:8.3f} ms   = {t_g / t_v:.2f}x the value")
+    if args.out:
+        rows = [{"figure": "value", "value": t_v * 1e3, "unit": "ms", "note": job.name},
+                {"figure": "value_and_grad", "value": t_g * 1e3, "unit": "ms",
+                 "note": "as the MAP and the sampler evaluate it"},
+                {"figure": "grad_over_value", "value": t_g / t_v, "unit": "ratio"},
+                {"figure": "potential", "value": v0, "unit": "nats",
+                 "note": f"at the first finite of 16 prior draws, seed {args.seed}"}]
+        path = write_figures(rows, args.out, "potential.csv", pinned=pinned,
+                             repeats=args.repeats)
+        print(f"  wrote {path}")
+    return 0
+
+
 def run(args) -> int:
     if args.which == "infer":
         return run_infer(args)
+    if args.which == "potential":
+        return run_potential(args)
     if args.which == "stability":
         from pipeline.studies import stability
 
@@ -190,11 +249,7 @@ def run(args) -> int:
         print("gsh bench peers: this tool (NUTS) and GrainLearning on one synthetic problem"
               + (" (quick: one noise level)" if args.quick else ""))
         return peers.run(args.out, quick=args.quick)
-    try:
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-        pinned = "pinned to one core"
-    except (AttributeError, OSError):
-        pinned = "not pinned (no sched_setaffinity)"
+    pinned = pin_one_core()
     import jax
     import jax.numpy as jnp
 
