@@ -182,7 +182,6 @@ def run_potential(args) -> int:
     value alone, and value and gradient as the MAP and the sampler evaluate them. The ratio
     is the gradient's cost in the job's own terms, curves and solvers."""
     import jax
-    import numpy as np
 
     from pipeline.calibration.infer import build_problem, objective, prior_draws
     from pipeline.calibration.job import DEFAULT_JOB, load_job
@@ -192,16 +191,17 @@ def run_potential(args) -> int:
     job = load_job(args.job or DEFAULT_JOB)
     prob = build_problem(job)
     potential, obj = objective(prob)
+    # both compiled alike and timed to the result on the device: the ratio is the
+    # gradient's, not the Python around a call (the draws are screened with the value
+    # program, so no third program is compiled for them)
+    value, value_and_grad = jax.jit(potential), jax.jit(jax.value_and_grad(potential))
     draws = prior_draws(prob.spec, obj.keys, 16, args.seed)
-    finite = [x for x in draws if np.isfinite(obj(x)[0])]
+    finite = [lat for lat in map(obj.latent, draws)
+              if np.isfinite(float(value(lat, *obj.args)))]
     if not finite:
         raise UserError(f"no finite potential at 16 prior draws of job {job.name} (seed "
                         f"{args.seed}): every draw's curves failed; try another --seed")
-    x = finite[0]
-    # both compiled alike and timed to the result on the device: the ratio is the
-    # gradient's, not the Python around a call
-    value, value_and_grad = jax.jit(potential), jax.jit(jax.value_and_grad(potential))
-    latent = obj.latent(x)
+    latent = finite[0]
     v0 = float(value(latent, *obj.args))
     jax.block_until_ready(value_and_grad(latent, *obj.args))
     t_v = _median_time(lambda: jax.block_until_ready(value(latent, *obj.args)), args.repeats)
